@@ -1,0 +1,1 @@
+"""GTSAM factor-graph back-end (the only package that imports gtsam)."""

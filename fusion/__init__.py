@@ -1,0 +1,1 @@
+"""EKF fallback and sensor-health supervision."""

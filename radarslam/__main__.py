@@ -1,0 +1,3 @@
+from radarslam.cli import main
+
+main()

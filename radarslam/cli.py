@@ -1,0 +1,146 @@
+"""Command line. Each command parses its options and makes one call into the library.
+
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from radarslam.config import RadarKind
+from radarslam.errors import RadarSlamError
+from sim.radar import Fidelity
+from sim.scenarios import ScenarioName
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="radarslam: 2D SLAM for ground vehicles with an FMCW radar.",
+)
+
+
+@contextmanager
+def progress_bar(description: str) -> Iterator:
+    """A rich progress bar on stderr; yields update(done, total)."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(description, total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total)
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[ScenarioName, typer.Argument(help="scene and motion preset")],
+    out: Annotated[Path, typer.Option("--out", help="bag directory to write")],
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    duration: Annotated[float | None, typer.Option(help="seconds (default: the preset's)")] = None,
+    radar: RadarKind = RadarKind.K2PI,
+    fidelity: Fidelity = Fidelity.SPECTRUM,
+    faults: Annotated[
+        str, typer.Option(help="e.g. gnss_outage@60-180,gyro_bias_step@100:0.02")
+    ] = "",
+    multipath: Annotated[bool, typer.Option(help="add double-bounce ghost targets")] = False,
+    doppler: Annotated[bool, typer.Option(help="add the ego-motion Doppler range shift")] = False,
+    force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
+    plot: Annotated[
+        bool, typer.Option(help="save a quick-look PNG inside the bag directory")
+    ] = False,
+) -> None:
+    """Simulate a scenario with ground truth and write it as a ROS 2 bag (MCAP)."""
+    from radarslam.config import RadarOptions, SimulationConfig
+    from radarslam.simulation import simulate as run
+    from radarslam.simulation import validate
+
+    if duration is not None and not duration > 0:
+        raise RadarSlamError(f"--duration must be positive, got {duration:g}")
+    cfg = SimulationConfig(
+        scenario=scenario,
+        seed=seed,
+        duration=duration,
+        faults=faults,
+        radar=RadarOptions(kind=radar, fidelity=fidelity, multipath=multipath, doppler=doppler),
+    )
+    validate(cfg, out, force)
+    with progress_bar(f"simulate {scenario.value}/{radar.value}") as update:
+        result = run(cfg, out, force=force, progress=update)
+    typer.echo(f"wrote {out} ({result.n_radar} radar messages, {cfg.resolved_duration:g} s)")
+    if plot:
+        from radarslam.datasets import open_dataset
+        from radarslam.quicklook import quicklook_from_dataset
+
+        typer.echo(
+            f"quick-look: {quicklook_from_dataset(open_dataset(out), out / 'quicklook.png')}"
+        )
+
+
+@app.command()
+def info(
+    path: Annotated[Path, typer.Argument(help="any supported dataset")],
+    plot: Annotated[bool, typer.Option(help="save a quick-look PNG")] = False,
+    plot_file: Annotated[
+        Path | None, typer.Option(help="where --plot writes (default ./<name>_quicklook.png)")
+    ] = None,
+) -> None:
+    """Print what a dataset holds: streams, counts, rates, duration, radar geometry, ground
+    truth."""
+    from radarslam.datasets import open_dataset
+    from radarslam.report import format_summary
+
+    reader = open_dataset(path)
+    typer.echo(format_summary(reader.summary()))
+    if plot:
+        from radarslam.quicklook import quicklook_from_dataset
+
+        target = plot_file or Path(f"{path.resolve().name}_quicklook.png")
+        typer.echo(f"quick-look: {quicklook_from_dataset(reader, target)}")
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="folder for the demo outputs")] = Path(
+        "radarslam-demo"
+    ),
+) -> None:
+    """Run the built-in example: simulate an orchard with a GNSS outage, summarise it, plot it."""
+    from radarslam.demo import run_demo
+
+    with progress_bar("demo: simulate orchard") as update:
+        lines = run_demo(out, update)
+    for line in lines:
+        typer.echo(line)
+
+
+def main(argv: list[str] | None = None) -> None:
+    try:
+        code = app(args=argv, prog_name="radarslam", standalone_mode=False)
+    except typer.TyperException as exc:  # usage errors: unknown option, invalid choice, ...
+        typer.echo(f"radarslam: error: {exc.format_message()}", err=True)
+        sys.exit(2)
+    except RadarSlamError as exc:
+        typer.echo(f"radarslam: error: {exc}", err=True)
+        sys.exit(2)
+    except (KeyboardInterrupt, typer.Abort):
+        typer.echo("radarslam: interrupted", err=True)
+        sys.exit(130)
+    sys.exit(code if isinstance(code, int) else 0)

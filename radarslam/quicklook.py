@@ -1,0 +1,80 @@
+"""Gathers what the quick-look figure shows, from a simulation run or from any dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from frontend.fmcw import beat_to_power
+from frontend.ppi import CartesianGrid, PolarToCartesian
+from radarslam.datasets.base import DatasetReader
+from radarslam.types import GroundTruthPose, PolarScan, SceneTruth
+from viz.quicklook import QuickLookData, save_quicklook
+
+PPI_PIXELS = 501
+
+
+def scan_power_db(scan: PolarScan) -> tuple[np.ndarray, float]:
+    """Power in dB and bin size; beat-signal scans go through the FMCW range FFT first."""
+    if scan.beat is not None:
+        assert scan.fmcw is not None
+        power, dr = beat_to_power(scan.beat, scan.fmcw, range_max=100.0)
+        return 10 * np.log10(np.maximum(power, 1e-3)), dr
+    return scan.power_db(), scan.range_resolution
+
+
+def quicklook_data(
+    title: str,
+    truth: SceneTruth | None,
+    trajectory: np.ndarray,
+    scan: PolarScan | None,
+    scan_pose=None,
+) -> QuickLookData:
+    polar_db = ppi = None
+    max_range = extent = 0.0
+    if scan is not None:
+        polar_db, dr = scan_power_db(scan)
+        max_range = scan.range_offset + dr * polar_db.shape[1]
+        extent = max_range
+        grid = CartesianGrid(2 * max_range / PPI_PIXELS, PPI_PIXELS)
+        ppi = PolarToCartesian(scan.azimuths, polar_db.shape[1], dr, grid, scan.range_offset)(
+            polar_db
+        )
+    empty = np.zeros((0, 2))
+    return QuickLookData(
+        title=title,
+        landmark_xy=truth.landmark_xy if truth else empty,
+        landmark_kinds=truth.landmark_kinds if truth else [],
+        walls=truth.walls if truth else np.zeros((0, 4)),
+        trajectory_xy=trajectory,
+        scan_pose=scan_pose,
+        polar_db=polar_db,
+        azimuths=scan.azimuths if scan is not None else None,
+        max_range=max_range,
+        ppi_db=ppi,
+        ppi_extent=extent,
+    )
+
+
+def quicklook_from_dataset(reader: DatasetReader, out: Path) -> Path:
+    """One pass over the dataset: ground truth, the scene and the middle panoramic scan."""
+    summary = reader.summary()
+    n_scans = next((s.count for s in summary.streams if s.name == "/radar/polar"), 0)
+    truth, poses, scan, k = None, [], None, 0
+    for record in reader.records():
+        if isinstance(record, SceneTruth):
+            truth = record
+        elif isinstance(record, GroundTruthPose):
+            poses.append((record.t, record.x, record.y, record.yaw))
+        elif isinstance(record, PolarScan):
+            k += 1
+            if k == max(1, n_scans // 2):
+                scan = record
+    traj = np.array(poses).reshape(-1, 4)
+    pose = None
+    if scan is not None and len(traj):
+        traj[:, 3] = np.unwrap(traj[:, 3])
+        pose = tuple(float(np.interp(scan.t, traj[:, 0], traj[:, i])) for i in (1, 2, 3))
+    data = quicklook_data(str(reader.path.name), truth, traj[:, 1:3], scan, pose)
+    return save_quicklook(data, out)

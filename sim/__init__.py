@@ -1,0 +1,1 @@
+"""Simulator: scenes, vehicle motion, radars, motion sensors and faults, all with ground truth."""

@@ -1,0 +1,145 @@
+import subprocess
+import sys
+
+import pytest
+
+from radarslam.cli import main
+
+
+def run(capsys, *argv) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as exc:
+        main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return int(exc.value.code), out, err
+
+
+def assert_one_line_error(code, err, *fragments):
+    assert code == 2
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("radarslam: error:")
+    assert "Traceback" not in err
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "bag"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "radarslam",
+            "simulate",
+            "exp2",
+            "--out",
+            str(out),
+            "--duration",
+            "4",
+            "--faults",
+            "radar_blackout@1-1.9",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return out
+
+
+def test_console_entry_simulate_then_info(small_bag, capsys):
+    code, out, _ = run(capsys, "info", small_bag)
+    assert code == 0
+    assert "/radar/polar" in out and "radarslam_msgs/msg/PolarScan" in out
+    assert "      3 msgs" in out  # 4 scans, one blacked out
+    assert "rays per scan: 360" in out and "ground truth:  yes" in out
+    assert "radar_blackout 1-1.9 s" in out
+
+
+def test_simulate_with_plot_writes_a_quicklook(tmp_path, capsys):
+    code, _out, _ = run(
+        capsys, "simulate", "orchard", "--out", tmp_path / "o", "--duration", "3", "--plot"
+    )
+    assert code == 0
+    png = tmp_path / "o" / "quicklook.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 50_000
+
+
+def test_info_plot(tmp_path, small_bag, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _out, _ = run(capsys, "info", small_bag, "--plot")
+    assert code == 0 and (tmp_path / "bag_quicklook.png").is_file()
+
+
+@pytest.mark.parametrize(
+    "argv, fragments",
+    [
+        (["simulate", "moon", "--out", "x"], ["moon", "orchard", "exp4"]),
+        (
+            ["simulate", "orchard", "--out", "x", "--radar", "lidar"],
+            ["lidar", "k2pi", "navtech", "phaser"],
+        ),
+        (["simulate", "orchard", "--out", "x", "--duration", "-5"], ["duration"]),
+        (["simulate", "orchard", "--out", "x", "--duration", "0"], ["duration"]),
+        (["simulate", "orchard", "--out", "x", "--faults", "gnss_outage@1-5,warp@3"], ["warp@3"]),
+        (["simulate", "orchard", "--out", "x", "--fidelity", "best"], ["best"]),
+        (["simulate", "orchard", "--out", "x", "--bogus"], ["--bogus"]),
+        (["frobnicate"], ["frobnicate"]),
+    ],
+)
+def test_bad_simulate_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, argv, fragments):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, *argv)
+    assert_one_line_error(code, err, *fragments)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_needs_force_and_is_kept_until_replaced(tmp_path, capsys):
+    out = tmp_path / "bag"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    code, _, err = run(capsys, "simulate", "exp1", "--out", out, "--duration", "2")
+    assert_one_line_error(code, err, "exists", "--force")
+    assert (out / "precious.txt").read_text() == "keep me"
+    code, _, _ = run(capsys, "simulate", "exp1", "--out", out, "--duration", "2", "--force")
+    assert code == 0 and (out / "bag.mcap").is_file() and not (out / "precious.txt").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
+
+
+@pytest.mark.parametrize("make", ["missing", "file", "empty_dir"])
+def test_info_on_something_that_is_no_dataset(tmp_path, capsys, make):
+    path = tmp_path / "thing"
+    if make == "file":
+        path.write_text("not a bag")
+    elif make == "empty_dir":
+        path.mkdir()
+    code, _, err = run(capsys, "info", path)
+    assert_one_line_error(code, err, str(path))
+
+
+def test_failed_simulation_leaves_nothing_behind(tmp_path, capsys, monkeypatch):
+    import radarslam.simulation as simulation
+
+    def explode(*args, **kwargs):
+        raise simulation.RadarSlamError("disk full")
+
+    monkeypatch.setattr(simulation.BagWriter, "write", explode)
+    code, _, err = run(capsys, "simulate", "exp1", "--out", tmp_path / "bag", "--duration", "2")
+    assert_one_line_error(code, err, "disk full")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_exits_zero(capsys):
+    code, out, _ = run(capsys, "--help")
+    assert code == 0 and "simulate" in out and "info" in out and "demo" in out
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys, monkeypatch):
+    import radarslam.demo as demo
+
+    monkeypatch.setattr(demo, "DEMO_CONFIG", demo.DEMO_CONFIG.model_copy(update={"duration": 50.0}))
+    code, out, _ = run(capsys, "demo", "--out", tmp_path / "d")
+    assert code == 0
+    assert {p.name for p in (tmp_path / "d").iterdir()} == {"orchard", "info.txt", "quicklook.png"}
+    assert (
+        "gnss_outage 40-80 s" in (tmp_path / "d" / "info.txt").read_text() or "gnss_outage" in out
+    )

@@ -1,0 +1,1 @@
+"""Visualisation: Rerun logging and matplotlib figures."""
