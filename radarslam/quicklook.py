@@ -24,6 +24,13 @@ def scan_power_db(scan: PolarScan) -> tuple[np.ndarray, float]:
     return scan.power_db(), scan.range_resolution
 
 
+def max_pool_bins(polar: np.ndarray, dr: float, cell: float) -> tuple[np.ndarray, float]:
+    """Keep the strongest bin per pixel-sized group, so thin returns survive a coarse display."""
+    factor = max(1, int(cell / dr))
+    n = polar.shape[1] // factor * factor
+    return polar[:, :n].reshape(polar.shape[0], -1, factor).max(axis=2), dr * factor
+
+
 def quicklook_data(
     title: str,
     truth: SceneTruth | None,

@@ -86,7 +86,8 @@ def build(cfg: SimulationConfig) -> tuple[Scenario, list[Fault]]:
             phaser.range_max + 5.0, plan_transform=lambda plan: stop_and_go(plan, phaser)
         )
     else:
-        ctx = BuildContext(radar_params(cfg).range_max + 10.0)
+        params = radar_params(cfg)
+        ctx = BuildContext(params.range_max + 10.0, wall_spacing=params.wall_spacing)
     return build_scenario(cfg.scenario, duration, _component_rng(cfg.seed, 1), ctx), faults
 
 

@@ -34,7 +34,7 @@ SIDELOBE_CUTOFF = 3.0  # keep the main lobe and two side lobes of the sinc patte
 MIN_RANGE = 0.5  # returns from closer than this are inside the vehicle
 OCCLUSION_CELLS = 1440
 OCCLUSION_TOLERANCE = 0.35  # m: a scatterer is not hidden by its own trunk or wall
-RAY_GROUPS = 16  # rays sharing one occlusion map
+RAY_GROUPS = 8  # rays sharing one occlusion map (k2pi at 10 m/s: 1.25 m of travel)
 RAYS_PER_BLOCK = 8  # rays evaluated against one candidate set
 STRONG_SNR = 1e3  # returns above this get the wide range kernel (far side lobes above the noise)
 
@@ -68,7 +68,7 @@ class PanoramicRadarParams:
     occlusion_db: float = 15.0
     ghost_db: float | None = None  # double-bounce multipath ghosts at 2R, relative to the target
     doppler: bool = False
-    snr_floor: float = 1e-3  # returns weaker than this (noise units) are not synthesised
+    snr_floor: float = 1e-2  # returns 20 dB below the noise floor are not synthesised
     stc_range: float = 10.0  # sensitivity-time control: gain rolls off as R^4 below this range
 
     @property
@@ -86,6 +86,11 @@ class PanoramicRadarParams:
     @property
     def n_bins(self) -> int:
         return int(np.floor(self.range_max / self.range_resolution)) + 1
+
+    @property
+    def wall_spacing(self) -> float:
+        """Wall scatterer spacing the scene needs: about one per range bin, 0.25-0.5 m."""
+        return float(np.clip(1.3 * self.range_resolution, 0.25, 0.5))
 
     def fmcw(self) -> FmcwParams:
         return FmcwParams(
@@ -129,10 +134,10 @@ NAVTECH = PanoramicRadarParams(
     beamwidth_deg=1.8,
     sidelobe_db=-25.0,
     clockwise=True,
-    tx_power_dbm=0.0,
+    tx_power_dbm=10.0,
     antenna_gain_dbi=32.0,
     noise_figure_db=12.0,
-    losses_db=20.0,
+    losses_db=15.0,
     samples_per_ramp=7536,
     zero_pad=1,
     window=Window.HANN,
@@ -179,6 +184,30 @@ class RayPairs:
     phase0: np.ndarray
 
 
+@dataclass
+class RayGeometry:
+    """Per-ray origin, heading, beam direction (world frame), speed and SNR loss of one scan."""
+
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    direction: np.ndarray
+    speed: np.ndarray
+    loss: np.ndarray
+    half_window: float  # beam half-width kept (main lobe and side lobes), rad
+
+    def may_see(self, rays: np.ndarray, g: int, r: np.ndarray, bearing: np.ndarray) -> np.ndarray:
+        """Mask of scatterers (range, bearing from ray g's origin) inside the beam of any of `rays`.
+
+        Another ray's origin at distance d from ray g's moves a bearing by at most arcsin(d / r).
+        """
+        d = np.max(np.hypot(self.x[rays] - self.x[g], self.y[rays] - self.y[g]))
+        mid = self.direction[rays[len(rays) // 2]]
+        span = np.max(np.abs(wrap_angle(self.direction[rays] - mid)))
+        parallax = np.arcsin(np.minimum(1.0, (d + 1e-6) / np.maximum(r, 1e-6)))
+        return np.abs(wrap_angle(bearing - mid)) < span + self.half_window + parallax
+
+
 class PanoramicRadar:
     """Turns a scene and a trajectory into polar scans, one revolution at a time."""
 
@@ -207,6 +236,7 @@ class PanoramicRadar:
         self.kernel_narrow = RangeKernel(params.window, params.zero_pad, half_width=3)
         self.looks = np.array([SPECKLE_LOOKS[Kind(k)] for k in range(len(Kind))])[scene.kind]
         self.snr_1m = params.snr_constant()
+        self.specular = np.any(scene.normal != 0, axis=1)
 
     @property
     def n_scans(self) -> int:
@@ -261,88 +291,68 @@ class PanoramicRadar:
         center = (x[len(x) // 2], y[len(y) // 2])
         travel = float(np.hypot(x[-1] - x[0], y[-1] - y[0]))
         local = np.sort(self.scene.scatterers_near(center, p.range_max + travel))
+        rays = RayGeometry(
+            x=x,
+            y=y,
+            yaw=yaw,
+            direction=yaw + self.azimuths,
+            speed=self.traj.speed_at(t),
+            loss=10.0 ** (-active_value(self.faults, FaultKind.RADAR_DEGRADED, t) / 10.0),
+            half_window=SIDELOBE_CUTOFF * np.deg2rad(p.beamwidth_deg) / 0.886,
+        )
         fluct = self.scene.rcs[local] * rng.gamma(self.looks[local], 1.0 / self.looks[local])
-        direction = yaw + self.azimuths
-        beam = np.deg2rad(p.beamwidth_deg)
-        half_window = SIDELOBE_CUTOFF * beam / 0.886
-        loss = 10.0 ** (-active_value(self.faults, FaultKind.RADAR_DEGRADED, t) / 10.0)
-        speed = self.traj.speed_at(t)
         parts = []
         for group in np.array_split(np.arange(len(x)), RAY_GROUPS):
-            sel, rel, bearing = self._in_sector(group, local, x, y, direction, half_window)
             g = group[len(group) // 2]
-            hidden = self._occluded(x[g], y[g], rel, bearing, center, travel)
-            for rays in np.array_split(group, max(1, len(group) // RAYS_PER_BLOCK)):
-                sub, _, _ = self._in_sector(rays, sel, x, y, direction, half_window)
-                parts.append(
-                    self._group_pairs(
-                        rays,
-                        local[sel[sub]],
-                        fluct[sel[sub]],
-                        hidden[sub],
-                        x,
-                        y,
-                        direction,
-                        loss,
-                        speed,
-                        yaw,
-                    )
-                )
-        return RayPairs(
-            *(np.concatenate([getattr(q, f) for q in parts]) for f in RayPairs.__dataclass_fields__)
-        )
+            rel = self.scene.xy[local] - (x[g], y[g])
+            r, bearing = np.hypot(rel[:, 0], rel[:, 1]), np.arctan2(rel[:, 1], rel[:, 0])
+            near = np.flatnonzero(rays.may_see(group, g, r, bearing))
+            depth = first_hit_depth(self.scene, (x[g], y[g]), center, p.range_max + travel)
+            cell = ((bearing[near] + np.pi) / (2 * np.pi) * OCCLUSION_CELLS).astype(int)
+            hidden = depth[cell % OCCLUSION_CELLS] < r[near] - OCCLUSION_TOLERANCE
+            for block in np.array_split(group, max(1, len(group) // RAYS_PER_BLOCK)):
+                sub = rays.may_see(block, g, r[near], bearing[near])
+                pick = near[sub]
+                parts.append(self._block_pairs(block, local[pick], fluct[pick], hidden[sub], rays))
+        fields = RayPairs.__dataclass_fields__
+        return RayPairs(*(np.concatenate([getattr(q, f) for q in parts]) for f in fields))
 
-    def _in_sector(self, rays, candidates, x, y, direction, half_window):
-        """Positions in `candidates` of the scatterers that can fall in the beam of any of `rays`.
-
-        Bearings are taken from the middle ray's origin; the others are at most `d` away, which
-        moves a
-        bearing by at most arcsin(d / r).
-        """
-        g = rays[len(rays) // 2]
-        rel = self.scene.xy[candidates] - (x[g], y[g])
-        r = np.hypot(rel[:, 0], rel[:, 1])
-        bearing = np.arctan2(rel[:, 1], rel[:, 0])
-        d = np.max(np.hypot(x[rays] - x[g], y[rays] - y[g]))
-        span = np.max(np.abs(wrap_angle(direction[rays] - direction[g])))
-        parallax = np.arcsin(np.minimum(1.0, (d + 1e-6) / np.maximum(r, 1e-6)))
-        inside = np.abs(wrap_angle(bearing - direction[g])) < span + half_window + parallax
-        sel = np.flatnonzero(inside)
-        return sel, rel[sel], bearing[sel]
-
-    def _group_pairs(self, rays, idx, fluct, hidden, x, y, direction, loss, speed, yaw) -> RayPairs:
+    def _block_pairs(self, block, idx, fluct, hidden, rays: RayGeometry) -> RayPairs:
+        """Exact geometry and SNR of every (ray, scatterer) pair inside the beam of a ray block."""
         p = self.p
-        dx = self.scene.xy[idx, 0][None, :] - x[rays, None]
-        dy = self.scene.xy[idx, 1][None, :] - y[rays, None]
-        cos_d, sin_d = np.cos(direction[rays])[:, None], np.sin(direction[rays])[:, None]
+        dx = self.scene.xy[idx, 0][None, :] - rays.x[block, None]
+        dy = self.scene.xy[idx, 1][None, :] - rays.y[block, None]
+        beam = rays.direction[block][:, None]
+        cos_d, sin_d = np.cos(beam), np.sin(beam)
         along = dx * cos_d + dy * sin_d
         across = dy * cos_d - dx * sin_d
         scale = 0.886 / np.deg2rad(p.beamwidth_deg)
-        ri, ci = np.nonzero(
-            (along > 0) & (np.abs(across) < np.tan(SIDELOBE_CUTOFF / scale) * along)
-        )
-        dx, dy, ray, col = dx[ri, ci], dy[ri, ci], rays[ri], idx[ci]
+        in_beam = (along > 0) & (np.abs(across) < np.tan(SIDELOBE_CUTOFF / scale) * along)
+        ri, ci = np.nonzero(in_beam)
         u = scale * np.arctan2(across[ri, ci], along[ri, ci])
-        r = np.hypot(dx, dy)
+        r = np.hypot(along[ri, ci], across[ri, ci])
         one_way = np.sinc(u) ** 2
         one_way[np.abs(u) > 1.0] *= 10 ** ((p.sidelobe_db + 13.26) / 10)
-        normal = self.scene.normal[col]
-        cos_inc = np.abs(dx * normal[:, 0] + dy * normal[:, 1]) / np.maximum(r, 1e-9)
-        specular = np.where(np.any(normal != 0, axis=1), np.maximum(cos_inc**2, 0.02), 1.0)
-        occl = np.where(hidden[ci], 10 ** (-p.occlusion_db / 10), 1.0)
         stc = np.minimum(1.0, (r / p.stc_range) ** 4)
         snr = (
             self.snr_1m
             * fluct[ci]
             * one_way**2
-            * specular
-            * occl
-            * loss[ray]
             * stc
+            * rays.loss[block[ri]]
             / np.maximum(r, 1.0) ** 4
         )
-        keep = (snr > p.snr_floor) & (r > MIN_RANGE) & (r < p.range_max)
-        rate = -speed[ray] * (dx * np.cos(yaw[ray]) + dy * np.sin(yaw[ray])) / np.maximum(r, 1e-9)
+        # Specular and occlusion losses only lower the SNR: drop what is already too weak first.
+        first = np.flatnonzero((snr > p.snr_floor) & (r > MIN_RANGE) & (r < p.range_max))
+        ri, ci, r, snr = ri[first], ci[first], r[first], snr[first]
+        dx, dy, ray, col = dx[ri, ci], dy[ri, ci], block[ri], idx[ci]
+        normal = self.scene.normal[col]
+        cos_inc = np.abs(dx * normal[:, 0] + dy * normal[:, 1]) / np.maximum(r, 1e-9)
+        snr *= np.where(self.specular[col], np.maximum(cos_inc**2, 0.02), 1.0)
+        snr *= np.where(hidden[ci], 10 ** (-p.occlusion_db / 10), 1.0)
+        keep = snr > p.snr_floor
+        heading = np.cos(rays.yaw[ray]) * dx + np.sin(rays.yaw[ray]) * dy
+        rate = -rays.speed[ray] * heading / np.maximum(r, 1e-9)
         pairs = RayPairs(ray[keep], r[keep], rate[keep], snr[keep], self.scatterer_phase[col][keep])
         return self._with_ghosts(pairs) if p.ghost_db is not None else pairs
 
@@ -363,12 +373,6 @@ class PanoramicRadar:
                 for f in RayPairs.__dataclass_fields__
             )
         )
-
-    def _occluded(self, ox, oy, rel, bearing, center, travel) -> np.ndarray:
-        """Scatterers behind a closer trunk, pole, rock or wall as seen from (ox, oy)."""
-        depth = first_hit_depth(self.scene, (ox, oy), center, self.p.range_max + travel)
-        cell = ((bearing + np.pi) / (2 * np.pi) * OCCLUSION_CELLS).astype(int) % OCCLUSION_CELLS
-        return depth[cell] < np.hypot(rel[:, 0], rel[:, 1]) - OCCLUSION_TOLERANCE
 
     # --- synthesis ---------------------------------------------------------------------------
 

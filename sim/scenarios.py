@@ -44,6 +44,7 @@ class BuildContext:
     margin: float  # how far around the path the scene extends (the radar's range), m
     motion_dt: float = 0.01
     plan_transform: PlanTransform | None = None  # e.g. stop-and-go for the phased array
+    wall_spacing: float = 0.25  # m between wall scatterers (match the radar's range resolution)
 
     def drive(self, plan, duration, rng, smoothing_s=1.0, start=(0.0, 0.0, 0.0)) -> Trajectory:
         plan = self.plan_transform(list(plan)) if self.plan_transform else plan
@@ -122,7 +123,9 @@ def build_parking(rng, duration, ctx: BuildContext, lot_length: float = 150.0) -
     plan = [lane, _uturn(1.5, 6.0, True), lane, _uturn(1.5, 6.0, False)]
     traj = ctx.drive(plan, duration, rng)
     lanes = np.unique(np.round(traj.y / 12.0) * 12.0)
-    return _finish("parking", scenes.parking(rng, _bbox(traj, ctx.margin), lanes), traj, 3.0)
+    return _finish(
+        "parking", scenes.parking(rng, _bbox(traj, ctx.margin), lanes, ctx.wall_spacing), traj, 3.0
+    )
 
 
 def build_exp2(rng, duration, ctx: BuildContext) -> Scenario:
@@ -132,7 +135,12 @@ def build_exp2(rng, duration, ctx: BuildContext) -> Scenario:
         for _ in range(60)
     ]
     traj = ctx.drive(plan, duration, rng, smoothing_s=2.0)
-    return _finish("exp2", scenes.parking(rng, _bbox(traj, ctx.margin), np.array([0.0])), traj, 3.0)
+    return _finish(
+        "exp2",
+        scenes.parking(rng, _bbox(traj, ctx.margin), np.array([0.0]), ctx.wall_spacing),
+        traj,
+        3.0,
+    )
 
 
 def street_plan(rng, duration: float, style: scenes.CityStyle, speed: tuple[float, float]):
@@ -156,7 +164,9 @@ def street_plan(rng, duration: float, style: scenes.CityStyle, speed: tuple[floa
 
 def build_city(rng, duration, ctx: BuildContext, style, speed, name) -> Scenario:
     traj = ctx.drive(street_plan(rng, duration, style, speed), duration, rng)
-    return _finish(name, scenes.city(rng, _bbox(traj, ctx.margin), style), traj, 2.5)
+    return _finish(
+        name, scenes.city(rng, _bbox(traj, ctx.margin), style, ctx.wall_spacing), traj, 2.5
+    )
 
 
 PRESETS: dict[ScenarioName, Preset] = {

@@ -37,7 +37,6 @@ SPECKLE_LOOKS = {
     Kind.BUSH: 1.0,
     Kind.GROUND: 1.0,
 }
-WALL_SAMPLE_SPACING = 0.25  # m between wall scatterers
 
 
 @dataclass
@@ -52,6 +51,7 @@ class SceneBuilder:
     landmark_radius: list[float] = field(default_factory=list)
     landmark_kind: list[Kind] = field(default_factory=list)
     walls: list[tuple[float, float, float, float]] = field(default_factory=list)
+    wall_spacing: float = 0.25  # m between wall scatterers; about one per range bin is enough
 
     def points(self, xy, rcs: np.ndarray | float, kind: Kind, normal: np.ndarray | None = None):
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -72,14 +72,14 @@ class SceneBuilder:
         length = float(np.hypot(*(p1 - p0)))
         if length < 1e-6:
             return
-        n = max(2, int(length / WALL_SAMPLE_SPACING))
+        n = max(2, int(length / self.wall_spacing))
         s = (np.arange(n) + 0.5) / n
         if rng is not None:
             s = s + rng.uniform(-0.3, 0.3, n) / n
         pts = p0 + s[:, None] * (p1 - p0)
         tangent = (p1 - p0) / length
         normal = np.tile([-tangent[1], tangent[0]], (n, 1))
-        self.points(pts, rcs_per_m2 * WALL_SAMPLE_SPACING, kind, normal)
+        self.points(pts, rcs_per_m2 * length / n, kind, normal)
         self.walls.append((*p0, *p1))
 
     def box(self, center, size, angle: float, rcs: float, kind: Kind, rng=None) -> None:
@@ -228,9 +228,11 @@ def natural(rng: np.random.Generator, bbox) -> SceneBuilder:
     return b
 
 
-def parking(rng: np.random.Generator, bbox, lane_y: np.ndarray) -> SceneBuilder:
+def parking(
+    rng: np.random.Generator, bbox, lane_y: np.ndarray, wall_spacing: float = 0.25
+) -> SceneBuilder:
     """An open lot: light poles on a grid, a few parked cars, a kerb line. Few features."""
-    b = SceneBuilder()
+    b = SceneBuilder(wall_spacing=wall_spacing)
     (x0, y0), (x1, y1) = bbox
     for x in np.arange(x0, x1, 30.0):
         for y in np.arange(y0, y1, 30.0):
@@ -280,9 +282,11 @@ INDUSTRIAL = CityStyle(
 )
 
 
-def city(rng: np.random.Generator, bbox, style: CityStyle) -> SceneBuilder:
+def city(
+    rng: np.random.Generator, bbox, style: CityStyle, wall_spacing: float = 0.25
+) -> SceneBuilder:
     """Street grid (streets on multiples of `block`), buildings set back inside each block."""
-    b = SceneBuilder()
+    b = SceneBuilder(wall_spacing=wall_spacing)
     (x0, y0), (x1, y1) = bbox
     B, w = style.block, style.street_half_width
     for i in range(int(np.floor(x0 / B)), int(np.ceil(x1 / B))):
