@@ -131,3 +131,35 @@ def test_same_seed_same_scan_and_different_seed_differs():
     c = PanoramicRadar(K2PI, scene, traj, seed=10).scan(1).power
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+def test_doppler_shifts_range_by_rdot_fc_t_over_b():
+    from dataclasses import replace
+
+    speed = 10.0
+    params = replace(K2PI, doppler=True)
+    radar = PanoramicRadar(
+        params, point_scene([(90.0, 0.0)], rcs=100.0), straight(speed, 4.0), seed=11
+    )
+    scan = radar.scan(1)
+    i = boresight_ray(scan)
+    true_range = 90.0 - speed * scan.ray_times[i]
+    shift = (
+        -speed * K2PI.carrier_hz * K2PI.ramp_s / K2PI.bandwidth_hz
+    )  # approaching: appears closer
+    assert abs(np.argmax(scan.power[i]) - (true_range + shift) / scan.range_resolution) <= 0.5
+    assert abs(shift) > 2 * scan.range_resolution  # the test would notice a missing shift
+
+
+def test_multipath_ghost_appears_at_twice_the_range():
+    from dataclasses import replace
+
+    scene = point_scene([(20.0, 0.0)], rcs=50.0)
+    plain = PanoramicRadar(K2PI, scene, straight(0.0, 3.0), seed=12).scan(0)
+    ghosty = PanoramicRadar(replace(K2PI, ghost_db=-20.0), scene, straight(0.0, 3.0), seed=12).scan(
+        0
+    )
+    i = boresight_ray(plain)
+    b = round(40.0 / plain.range_resolution)
+    gain = ghosty.power[i, b - 1 : b + 2].max() / plain.power[i, b - 1 : b + 2].max()
+    assert 10 * np.log10(gain) > 10.0

@@ -1,0 +1,98 @@
+"""Phase correlation with sub-bin peak refinement and a peak-to-sidelobe quality measure."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+EPS = 1e-12
+PSR_EXCLUDE = 2  # bins around the peak left out of the side-lobe statistics
+
+
+@dataclass(frozen=True)
+class Peak:
+    shift: np.ndarray  # sub-bin shift per axis, signed, in bins
+    psr: float  # (peak - mean of side lobes) / their std
+
+
+def normalised_cross_power(a_hat: np.ndarray, b_hat: np.ndarray) -> np.ndarray:
+    """A B* / |A B*|: only the phase of each frequency is kept."""
+    cross = a_hat * np.conj(b_hat)
+    return cross / (np.abs(cross) + EPS)
+
+
+def parabolic_offset(left: float, centre: float, right: float) -> float:
+    """Vertex of the parabola through three samples, relative to the centre one (in [-0.5, 0.5])."""
+    denom = left - 2.0 * centre + right
+    if abs(denom) < EPS:
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5))
+
+
+def find_peak(surface: np.ndarray) -> Peak:
+    """Peak of a circular correlation surface (any dimension), refined per axis by a parabola."""
+    index = np.unravel_index(int(np.argmax(surface)), surface.shape)
+    shift = np.empty(surface.ndim)
+    for axis, i in enumerate(index):
+        n = surface.shape[axis]
+        sample = [
+            tuple((i + d) % n if ax == axis else j for ax, j in enumerate(index))
+            for d in (-1, 0, 1)
+        ]
+        offset = parabolic_offset(*(float(surface[s]) for s in sample))
+        signed = i if i <= n // 2 else i - n
+        shift[axis] = signed + offset
+    return Peak(shift, peak_to_sidelobe(surface, index))
+
+
+def peak_to_sidelobe(surface: np.ndarray, index: tuple) -> float:
+    mask = np.ones(surface.shape, dtype=bool)
+    window = tuple(
+        np.arange(i - PSR_EXCLUDE, i + PSR_EXCLUDE + 1) % n
+        for i, n in zip(index, surface.shape, strict=True)
+    )
+    mask[np.ix_(*window)] = False
+    side = surface[mask]
+    if not side.size:
+        return 0.0
+    spread = max(float(np.std(side)), 1e-6 * abs(float(surface[index])), EPS)
+    return float((surface[index] - np.mean(side)) / spread)
+
+
+def upsampled_correlation(cross: np.ndarray, centre: np.ndarray, factor: int) -> np.ndarray:
+    """Inverse DFT of `cross` evaluated on a grid of step 1/factor within +-1 bin of `centre`.
+
+    This is the matrix-product DFT refinement of Guizar-Sicairos et al. (also used by skimage).
+    """
+    offsets = np.arange(-factor, factor + 1) / factor
+    out = cross
+    for axis, n in enumerate(cross.shape):
+        k = np.fft.fftfreq(n) * n
+        kernel = np.exp(2j * np.pi * np.outer(centre[axis] + offsets, k) / n)
+        out = np.tensordot(kernel, out, axes=([1], [axis]))
+        out = np.moveaxis(out, 0, axis)
+    return out.real
+
+
+def refine(cross: np.ndarray, coarse: Peak, factor: int) -> Peak:
+    """Sub-bin shift from the upsampled correlation around the coarse peak."""
+    centre = np.round(coarse.shift)
+    fine = upsampled_correlation(cross, centre, factor)
+    best = np.array(np.unravel_index(int(np.argmax(fine)), fine.shape))
+    return Peak(centre + (best - factor) / factor, coarse.psr)
+
+
+def phase_correlate_axis(a: np.ndarray, b: np.ndarray, axis: int = -1, upsample: int = 100) -> Peak:
+    """Circular shift s along `axis` such that b(x) ~ a(x - s), summing evidence over other axes."""
+    a_hat = np.fft.fft(a, axis=axis)
+    b_hat = np.fft.fft(b, axis=axis)
+    cross = normalised_cross_power(b_hat, a_hat)
+    summed = cross.sum(axis=tuple(ax for ax in range(a.ndim) if ax != axis % a.ndim))
+    return refine(summed, find_peak(np.fft.ifft(summed).real), upsample)
+
+
+def phase_correlate_2d(a: np.ndarray, b: np.ndarray, upsample: int = 20) -> Peak:
+    """Shift (rows, cols) such that b(x) ~ a(x - s)."""
+    cross = normalised_cross_power(np.fft.fft2(b), np.fft.fft2(a))
+    return refine(cross, find_peak(np.fft.ifft2(cross).real), upsample)

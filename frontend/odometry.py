@@ -1,0 +1,134 @@
+"""Radar odometry between consecutive panoramic scans (pure: no I/O).
+
+Per scan: polar power -> intensity above the noise floor -> Cartesian map -> Radon-Fourier
+signature.
+Per pair: rotation from the signatures, de-rotation of the current scan, translation by phase
+correlation. The covariance grows as the correlation peaks weaken; a pair whose peaks are too weak
+(flat correlation, empty or featureless scan) is flagged invalid rather than given zeros.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from frontend.fmcw import beat_to_power
+from frontend.ppi import CartesianGrid, PpiCache
+from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid
+from frontend.translation import estimate_translation, rotate_polar
+from radarslam.types import PolarScan, RelativePose, Window
+
+
+@dataclass(frozen=True)
+class OdometryParams:
+    method: RotationMethod = RotationMethod.RADON
+    cell_size: float = 0.5  # m per pixel of the Cartesian map
+    max_range: float = 100.0  # m, map half-width
+    min_range: float = 3.0  # m, near-range mask
+    floor_db: float = 6.0  # intensity = dB above (scan median + floor_db), clipped at 0
+    min_psr: float = 6.0  # weaker rotation or translation peaks flag the pair invalid
+    n_theta: int = 360
+    window: Window = Window.HANN  # range FFT window for beat-signal scans
+
+    @property
+    def n_pixels(self) -> int:
+        return int(2 * round(self.max_range / self.cell_size)) + 1
+
+
+@dataclass
+class _Frame:
+    t: float
+    polar: np.ndarray
+    azimuths: np.ndarray
+    range_resolution: float
+    range_offset: float
+    image: np.ndarray
+    signature: np.ndarray
+
+
+def antenna_direction(azimuths: np.ndarray) -> int:
+    """+1 if the antenna turns counter-clockwise (azimuth grows with ray index), else -1."""
+    return 1 if np.sum(np.diff(np.unwrap(azimuths))) > 0 else -1
+
+
+def undistort_yaw(map_yaw: float, direction: int) -> float:
+    """Vehicle yaw from the rotation between two motion-distorted maps.
+
+    While the vehicle turns by phi per revolution, each map spans 2 pi + direction * phi of world
+    bearings squeezed into 2 pi of azimuth, so maps differ by phi / (1 + direction * phi / 2 pi).
+    """
+    return map_yaw / (1.0 - direction * map_yaw / (2.0 * np.pi))
+
+
+class RadarOdometry:
+    """Feed scans in time order; each call returns the motion since the previous scan."""
+
+    def __init__(self, params: OdometryParams | None = None):
+        self.p = params or OdometryParams()
+        self.grid = CartesianGrid(self.p.cell_size, self.p.n_pixels)
+        self.ppi = PpiCache(self.grid)
+        self.rotation = RotationEstimator(
+            self.p.method, self.p.n_pixels, SignatureGrid(n_theta=self.p.n_theta)
+        )
+        self.previous: _Frame | None = None
+
+    def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float]:
+        """Polar intensity (dB above the noise floor, near range masked) and its bin size."""
+        if scan.beat is not None:
+            assert scan.fmcw is not None
+            power, dr = beat_to_power(scan.beat, scan.fmcw, self.p.max_range, self.p.window)
+            db = 10.0 * np.log10(np.maximum(power, 1e-6))
+        else:
+            db, dr = scan.power_db(), scan.range_resolution
+        level = np.clip(db - (np.median(db) + self.p.floor_db), 0.0, None).astype(np.float32)
+        ranges = scan.range_offset + dr * np.arange(db.shape[1])
+        level[:, ranges < self.p.min_range] = 0.0
+        return level, dr
+
+    def _frame(self, scan: PolarScan) -> _Frame:
+        polar, dr = self.intensity(scan)
+        image = self.ppi.get(scan.azimuths, polar.shape[1], dr, scan.range_offset)(polar)
+        return _Frame(
+            scan.t,
+            polar,
+            scan.azimuths,
+            dr,
+            scan.range_offset,
+            image,
+            self.rotation.signature(image),
+        )
+
+    def process(self, scan: PolarScan) -> RelativePose | None:
+        frame = self._frame(scan)
+        previous, self.previous = self.previous, frame
+        return None if previous is None else self._register(previous, frame)
+
+    def _register(self, prev: _Frame, cur: _Frame) -> RelativePose:
+        rot = self.rotation.estimate(prev.signature, cur.signature)
+        yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
+        derotated_polar = rotate_polar(cur.polar, cur.azimuths, yaw)
+        ppi = self.ppi.get(cur.azimuths, cur.polar.shape[1], cur.range_resolution, cur.range_offset)
+        trans = estimate_translation(
+            prev.image, ppi(derotated_polar), self.p.cell_size, self.rotation.taper
+        )
+        quality = min(rot.psr, trans.psr)
+        empty = not (np.any(prev.image) and np.any(cur.image))
+        valid = bool(not empty and np.isfinite(quality) and quality >= self.p.min_psr)
+        return RelativePose(
+            prev.t,
+            cur.t,
+            trans.dx,
+            trans.dy,
+            yaw,
+            self._covariance(rot.psr, trans.psr),
+            quality,
+            valid,
+        )
+
+    def _covariance(self, rot_psr: float, trans_psr: float) -> np.ndarray:
+        """One bin (angle) or one cell (position) at the minimum PSR, shrinking as 1/PSR."""
+        bin_angle = np.pi / self.p.n_theta
+        s_rot = bin_angle * self.p.min_psr / max(rot_psr, 1e-3)
+        s_xy = self.p.cell_size * self.p.min_psr / max(trans_psr, 1e-3)
+        return np.diag([s_xy**2, s_xy**2, s_rot**2])

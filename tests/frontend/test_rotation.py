@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from frontend.rotation import RotationEstimator, RotationMethod, radial_taper
+from tests.frontend.synthetic import GRID, render, seen_from, world_points
+
+
+def maps_for_yaw(yaw: float, seed: int = 0):
+    """The previous map, and the map after the vehicle turns by `yaw` (the scene turns by -yaw)."""
+    points = world_points(seed)
+    return render(points), render(seen_from(points, 0.0, 0.0, yaw))
+
+
+@pytest.mark.parametrize("method", list(RotationMethod))
+@pytest.mark.parametrize("yaw", [0.0123, -0.2, 0.6])
+def test_recovers_the_vehicle_yaw(method, yaw):
+    est = RotationEstimator(method, GRID.n_pixels)
+    before, after = maps_for_yaw(yaw)
+    r = est.estimate(est.signature(before), est.signature(after))
+    tolerance = 3e-3 if method is RotationMethod.RADON else 6e-3
+    assert r.angle == pytest.approx(yaw, abs=tolerance)
+    assert r.psr > 10
+
+
+def test_sub_bin_refinement_beats_the_theta_grid():
+    est = RotationEstimator(RotationMethod.RADON, GRID.n_pixels)
+    errors = []
+    for i, yaw in enumerate(np.linspace(0.001, 0.02, 7)):
+        before, after = maps_for_yaw(yaw, seed=i)
+        errors.append(est.estimate(est.signature(before), est.signature(after)).angle - yaw)
+    bin_width = np.pi / 360
+    assert np.max(np.abs(errors)) < 0.5 * bin_width
+    assert np.median(np.abs(errors)) < 0.15 * bin_width
+
+
+def test_fast_and_explicit_radon_agree():
+    before, after = maps_for_yaw(0.137, seed=3)
+    fast = RotationEstimator(RotationMethod.RADON, GRID.n_pixels)
+    slow = RotationEstimator(RotationMethod.RADON_EXPLICIT, GRID.n_pixels)
+    a = fast.estimate(fast.signature(before), fast.signature(after)).angle
+    b = slow.estimate(slow.signature(before), slow.signature(after)).angle
+    assert a == pytest.approx(b, abs=3e-3)
+
+
+def test_angle_is_restricted_to_half_a_turn():
+    """The semi-symmetry of the Radon transform folds a 2 rad turn onto 2 - pi."""
+    est = RotationEstimator(RotationMethod.RADON, GRID.n_pixels)
+    before, after = maps_for_yaw(2.0, seed=4)
+    angle = est.estimate(est.signature(before), est.signature(after)).angle
+    assert angle == pytest.approx(2.0 - np.pi, abs=6e-3)
+
+
+def test_translation_does_not_change_the_signature():
+    est = RotationEstimator(RotationMethod.RADON, GRID.n_pixels)
+    before, _ = maps_for_yaw(0.0, seed=5)
+    shifted = np.roll(np.roll(before, 7, axis=0), -4, axis=1)
+    r = est.estimate(est.signature(before), est.signature(shifted))
+    assert r.angle == pytest.approx(0.0, abs=2e-3)
+
+
+def test_radial_taper_is_rotation_symmetric_and_zero_at_the_edge():
+    w = radial_taper(101)
+    np.testing.assert_allclose(w, w.T)
+    np.testing.assert_allclose(w, w[::-1, :])
+    assert w[50, 50] == 1.0 and w[0, 0] == 0.0 and w[50, 0] == 0.0
+
+
+def test_wrong_map_size_is_rejected():
+    with pytest.raises(ValueError, match="does not match"):
+        RotationEstimator(RotationMethod.RADON, 64).signature(np.zeros((65, 65)))
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+@pytest.mark.parametrize("yaw", [0.3, -0.3, 0.05])
+def test_undistort_yaw_inverts_the_revolution_stretch(direction, yaw):
+    from frontend.odometry import undistort_yaw
+
+    map_yaw = yaw / (1 + direction * yaw / (2 * np.pi))
+    assert undistort_yaw(map_yaw, direction) == pytest.approx(yaw, rel=1e-12)
