@@ -13,6 +13,8 @@ from typing import Annotated
 
 import typer
 
+from frontend.postprocess import Mode
+from frontend.rotation import RotationMethod
 from radarslam.config import RadarKind
 from radarslam.errors import RadarSlamError
 from sim.radar import Fidelity
@@ -114,6 +116,46 @@ def info(
 
         target = plot_file or Path(f"{path.resolve().name}_quicklook.png")
         typer.echo(f"quick-look: {quicklook_from_dataset(reader, target)}")
+
+
+@app.command()
+def odometry(
+    path: Annotated[Path, typer.Argument(help="any supported dataset with panoramic scans")],
+    out: Annotated[Path, typer.Option("--out", help="TUM trajectory to write, one pose per scan")],
+    method: RotationMethod = RotationMethod.RADON,
+    mode: Mode = Mode.OFFLINE,
+    force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
+) -> None:
+    """Radar-only odometry (Radon-Fourier rotation, phase-correlation translation)."""
+    from radarslam.datasets import open_dataset
+    from radarslam.odometry import run_odometry
+    from radarslam.simulation import check_output
+
+    check_output(out, force)
+    open_dataset(path)
+    with progress_bar(f"odometry {method.value}") as update:
+        result = run_odometry(path, out, method, mode, update)
+    flagged = f"{result.n_invalid} of {len(result.pairs)} pairs flagged invalid"
+    typer.echo(f"wrote {out}: {len(result.trajectory)} poses, {flagged}")
+
+
+@app.command()
+def evaluate(
+    est: Annotated[Path, typer.Argument(help="estimated trajectory (TUM)")],
+    gt: Annotated[Path, typer.Option("--gt", help="ground truth: a dataset or a TUM file")],
+    json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Paper-style error statistics per scan pair, KITTI drift, ATE and RPE."""
+    from radarslam.evaluation import evaluate as run
+    from radarslam.evaluation import format_evaluation
+
+    result = run(est, gt)
+    if json:
+        import json as json_lib
+
+        typer.echo(json_lib.dumps(result.as_dict(), indent=2))
+    else:
+        typer.echo(format_evaluation(result))
 
 
 @app.command()

@@ -1,0 +1,90 @@
+"""`radarslam odometry`: radar-only motion from any dataset's panoramic scans, written as TUM."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from frontend.odometry import OdometryParams, RadarOdometry
+from frontend.postprocess import Mode, OnlinePostprocessor, postprocess
+from frontend.rotation import RotationMethod
+from radarslam.datasets import open_dataset
+from radarslam.errors import DatasetError
+from radarslam.simulation import Progress
+from radarslam.trajectory import Trajectory2D, compose, write_tum
+from radarslam.types import PolarScan, RelativePose
+
+MAX_MAP_PIXELS = 1001
+DEFAULT_MAX_RANGE = 100.0
+
+
+@dataclass
+class OdometryResult:
+    trajectory: Trajectory2D
+    pairs: list[RelativePose]
+    n_invalid: int
+
+
+def params_for(scan: PolarScan, method: RotationMethod) -> OdometryParams:
+    """Map size from the sensor: at most ~1000 pixels across, no finer than the range bins."""
+    max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
+    cell = max(scan.range_resolution, 2 * max_range / (MAX_MAP_PIXELS - 1))
+    return OdometryParams(method=method, cell_size=cell, max_range=max_range)
+
+
+def _n_bins(scan: PolarScan) -> int:
+    if scan.power is not None:
+        return scan.n_bins
+    assert scan.beat is not None
+    return scan.beat.shape[1] // 2
+
+
+def scans_of(path: Path):
+    reader = open_dataset(path)
+    summary = reader.summary()
+    total = next(
+        (s.count for s in summary.streams if s.kind.endswith("PolarScan") or s.name == "radar"), 0
+    )
+    if total == 0:
+        raise DatasetError(f"{path}: holds no panoramic radar scans")
+    scans = (r for r in reader.records() if isinstance(r, PolarScan))
+    return total, scans
+
+
+def run_odometry(
+    path: Path, out: Path, method: RotationMethod, mode: Mode, progress: Progress | None = None
+) -> OdometryResult:
+    total, scans = scans_of(path)
+    odo: RadarOdometry | None = None
+    times: list[float] = []
+    pairs: list[RelativePose] = []
+    for k, scan in enumerate(scans, start=1):
+        if times and scan.t <= times[-1]:
+            raise DatasetError(
+                f"{path}: scan {k} at t={scan.t:.6f} s is not after the previous one"
+            )
+        odo = odo or RadarOdometry(params_for(scan, method))
+        rel = odo.process(scan)
+        times.append(scan.t)
+        if rel is not None:
+            pairs.append(rel)
+        if progress:
+            progress(k, total)
+    if not pairs:
+        raise DatasetError(f"{path}: needs at least two scans for odometry")
+    motion = _motion(pairs, mode)
+    traj = compose(motion, np.array(times))
+    write_tum(out, traj)
+    return OdometryResult(traj, pairs, sum(not p.valid for p in pairs))
+
+
+def _motion(pairs: list[RelativePose], mode: Mode) -> np.ndarray:
+    if mode is Mode.ONLINE:
+        stream = OnlinePostprocessor()
+        rows = [row for p in pairs for row in stream.push(p.dx, p.dy, p.dyaw, p.valid)]
+        return np.array(rows + stream.flush())
+    dx, dy, dyaw = (np.array([getattr(p, f) for p in pairs]) for f in ("dx", "dy", "dyaw"))
+    valid = np.array([p.valid for p in pairs])
+    return np.column_stack(postprocess(dx, dy, dyaw, valid))

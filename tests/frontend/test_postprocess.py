@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+
+from frontend.postprocess import (
+    OnlinePostprocessor,
+    PostprocessParams,
+    filter_rotation,
+    postprocess,
+)
+
+
+def smooth_motion(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    dyaw = 0.03 * np.sin(np.arange(n) / 6)
+    dx = 3 + 0.02 * rng.standard_normal(n)
+    return dx, dx * np.tan(dyaw / 2), dyaw
+
+
+def test_rotation_outlier_replaced_by_filtered_neighbours():
+    _, _, dyaw = smooth_motion()
+    noisy = dyaw.copy()
+    noisy[17] += 0.4
+    out = filter_rotation(noisy, PostprocessParams())
+    assert out[17] == pytest.approx(dyaw[17], abs=3e-3)
+    np.testing.assert_allclose(np.delete(out, 17), np.delete(dyaw, 17), atol=2e-3)
+
+
+def test_dx_outlier_and_dy_from_the_circle_arc_model():
+    dx, dy, dyaw = smooth_motion()
+    noisy_dx, noisy_dy = dx.copy(), dy + np.random.default_rng(1).normal(0, 0.02, len(dy))
+    noisy_dx[9] = 9.0
+    fdx, fdy, _ = postprocess(noisy_dx, noisy_dy, dyaw, np.ones(len(dx), bool))
+    assert fdx[9] == pytest.approx(3.0, abs=0.05)
+    np.testing.assert_allclose(fdy, fdx * np.tan(dyaw / 2), atol=1e-3)
+    assert np.std(fdy - dy) < 0.5 * np.std(noisy_dy - dy)
+
+
+def test_slip_keeps_the_measured_lateral_motion():
+    dx, dy, dyaw = smooth_motion()
+    slip = dy.copy()
+    slip[20:26] += 0.8  # sideways slide the arc model cannot explain
+    _, fdy, _ = postprocess(dx, slip, dyaw, np.ones(len(dx), bool))
+    np.testing.assert_allclose(fdy[21:25], slip[21:25], atol=0.05)
+
+
+def test_invalid_pairs_are_filled_from_neighbours():
+    dx, dy, dyaw = smooth_motion()
+    valid = np.ones(len(dx), bool)
+    valid[12] = False
+    broken = dx.copy()
+    broken[12] = 0.0
+    fdx, _, _ = postprocess(broken, dy, dyaw, valid)
+    assert fdx[12] == pytest.approx(3.0, abs=0.1)
+
+
+def test_online_equals_offline_with_the_declared_lag():
+    dx, dy, dyaw = smooth_motion(seed=3)
+    dyaw[15] += 0.3
+    valid = np.ones(len(dx), bool)
+    offline = np.column_stack(postprocess(dx, dy, dyaw, valid))
+    stream, rows, lags = OnlinePostprocessor(), [], []
+    for k in range(len(dx)):
+        new = stream.push(dx[k], dy[k], dyaw[k], True)
+        rows += new
+        lags += [k - (len(rows) - 1)] if new else []
+    rows += stream.flush()
+    np.testing.assert_allclose(np.array(rows), offline, atol=1e-12)
+    assert set(lags) == {stream.lag}

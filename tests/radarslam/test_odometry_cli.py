@@ -1,0 +1,84 @@
+import json
+
+import numpy as np
+import pytest
+
+from radarslam.trajectory import Trajectory2D, compose, read_tum, write_tum
+from tests.radarslam.test_cli import assert_one_line_error, run
+
+
+@pytest.fixture(scope="module")
+def exp2_bag(tmp_path_factory):
+    from radarslam.config import SimulationConfig
+    from radarslam.simulation import simulate
+    from sim.scenarios import ScenarioName
+
+    out = tmp_path_factory.mktemp("odo") / "bag"
+    simulate(SimulationConfig(scenario=ScenarioName.EXP2, seed=2, duration=14.0), out)
+    return out
+
+
+def test_odometry_then_evaluate(exp2_bag, tmp_path, capsys):
+    est = tmp_path / "est.tum"
+    code, out, _ = run(capsys, "odometry", exp2_bag, "--out", est)
+    assert code == 0 and "14 poses" in out
+    traj = read_tum(est)
+    assert len(traj) == 14 and np.all(np.diff(traj.t) > 0)
+    code, out, _ = run(capsys, "evaluate", est, "--gt", exp2_bag, "--json")
+    assert code == 0
+    report = json.loads(out)
+    assert report["n_pairs"] == 13
+    assert report["rotation"]["iqr"] < 0.024  # the paper's exp1 figure, far looser than exp2's
+    assert report["dx"]["iqr"] < 0.23
+    assert abs(report["dx"]["median"]) < 0.1
+    assert report["ate_rmse_m"] < 1.0
+    code, out, _ = run(capsys, "evaluate", est, "--gt", exp2_bag)
+    assert code == 0 and "iqr" in out and "ATE RMSE" in out
+
+
+def test_odometry_refuses_to_overwrite_and_bad_inputs(exp2_bag, tmp_path, capsys):
+    est = tmp_path / "est.tum"
+    est.write_text("keep")
+    code, _, err = run(capsys, "odometry", exp2_bag, "--out", est)
+    assert_one_line_error(code, err, "exists")
+    assert est.read_text() == "keep"
+    code, _, err = run(capsys, "odometry", tmp_path / "nothing", "--out", tmp_path / "x.tum")
+    assert_one_line_error(code, err, "no such file")
+    code, _, err = run(
+        capsys, "odometry", exp2_bag, "--out", tmp_path / "x.tum", "--method", "sift"
+    )
+    assert_one_line_error(code, err, "sift")
+
+
+def test_evaluate_rejects_bad_trajectories(exp2_bag, tmp_path, capsys):
+    bad = tmp_path / "bad.tum"
+    bad.write_text("0 1 2 3\n")
+    code, _, err = run(capsys, "evaluate", bad, "--gt", exp2_bag)
+    assert_one_line_error(code, err, "TUM")
+    late = tmp_path / "late.tum"
+    write_tum(late, compose(np.zeros((3, 3)), np.array([1000.0, 1001.0, 1002.0, 1003.0])))
+    code, _, err = run(capsys, "evaluate", late, "--gt", exp2_bag)
+    assert_one_line_error(code, err, "matches no scan")
+    unordered = tmp_path / "unordered.tum"
+    unordered.write_text("2 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n")
+    code, _, err = run(capsys, "evaluate", unordered, "--gt", exp2_bag)
+    assert_one_line_error(code, err, "not increasing")
+
+
+def test_tum_round_trip_and_composition(tmp_path):
+    rel = np.array([[1.0, 0.0, np.pi / 2]] * 4)
+    traj = compose(rel, np.arange(5.0))
+    np.testing.assert_allclose([traj.x[-1], traj.y[-1]], [0.0, 0.0], atol=1e-12)  # a closed square
+    write_tum(tmp_path / "t.tum", traj)
+    back = read_tum(tmp_path / "t.tum")
+    np.testing.assert_allclose(back.relative(), traj.relative(), atol=1e-6)
+
+
+def test_kitti_drift_of_a_known_scale_error():
+    from radarslam.evaluation import kitti_drift
+
+    t = np.arange(400.0)
+    gt = compose(np.tile([2.0, 0.0, 0.0], (399, 1)), t)
+    est = Trajectory2D(t, gt.x * 1.02, gt.y, gt.yaw)
+    trans, rot, n = kitti_drift(est, gt)
+    assert trans == pytest.approx(2.0, abs=1e-6) and rot == pytest.approx(0.0, abs=1e-9) and n > 0
