@@ -119,12 +119,22 @@ def ate_rpe(est: Trajectory2D, gt: Trajectory2D) -> tuple[float, float, float]:
     import copy
 
     from evo.core import metrics
+    from evo.core.geometry import GeometryException
 
     ref, traj = _evo(gt), _evo(est)
     aligned = copy.deepcopy(traj)
-    aligned.align(ref)
+    try:
+        aligned.align(ref)
+    except GeometryException:  # too few or collinear poses: no unique alignment
+        return math.nan, *_rpe(ref, traj)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, aligned))
+    return ape.get_statistic(metrics.StatisticsType.rmse), *_rpe(ref, traj)
+
+
+def _rpe(ref, traj) -> tuple[float, float]:
+    from evo.core import metrics
+
     rpe_t = metrics.RPE(
         metrics.PoseRelation.translation_part, delta=1, delta_unit=metrics.Unit.frames
     )
@@ -134,7 +144,7 @@ def ate_rpe(est: Trajectory2D, gt: Trajectory2D) -> tuple[float, float, float]:
     )
     rpe_r.process_data((ref, traj))
     stat = metrics.StatisticsType.rmse
-    return ape.get_statistic(stat), rpe_t.get_statistic(stat), rpe_r.get_statistic(stat)
+    return rpe_t.get_statistic(stat), rpe_r.get_statistic(stat)
 
 
 def evaluate(est_path: Path, gt_path: Path) -> Evaluation:
@@ -146,6 +156,8 @@ def evaluate(est_path: Path, gt_path: Path) -> Evaluation:
     ate, rpe_t, rpe_r = ate_rpe(est, gt)
     length = float(gt.path_length()[-1])
     notes = [] if n_seg else [f"path of {length:.0f} m is shorter than the 100 m KITTI segments"]
+    if math.isnan(ate):
+        notes.append("ATE needs at least three non-collinear poses to align; not computed")
     return Evaluation(
         len(err), RobustStats.of(err[:, 2]), RobustStats.of(err[:, 0]), RobustStats.of(err[:, 1]),
         kt, kr, n_seg, ate, rpe_t, rpe_r, length, notes,
@@ -174,7 +186,8 @@ def format_evaluation(e: Evaluation) -> str:
             f"KITTI drift: {e.kitti_translation_pct:.3f} % translation, "
             f"{e.kitti_rotation_deg_per_100m:.4f} deg/100 m rotation ({e.kitti_segments} segments)"
         )
-    lines.append(f"ATE RMSE (aligned): {e.ate_rmse_m:.3f} m")
+    if not math.isnan(e.ate_rmse_m):
+        lines.append(f"ATE RMSE (aligned): {e.ate_rmse_m:.3f} m")
     lines.append(
         f"RPE RMSE per scan: {e.rpe_translation_rmse_m:.4f} m, {e.rpe_rotation_rmse_deg:.4f} deg"
     )
