@@ -12,12 +12,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import fft as sfft
 
 from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, PpiCache
-from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid
-from frontend.translation import estimate_translation, rotate_polar
+from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid, radial_taper
+from frontend.translation import TranslationCorrelator, rotate_polar
 from radarslam.types import PolarScan, RelativePose, Window
+
+ROTATION_MAP_PIXELS = 512
+NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,16 @@ class OdometryParams:
 
     @property
     def n_pixels(self) -> int:
-        return int(2 * round(self.max_range / self.cell_size)) + 1
+        """Even, FFT-friendly, and a multiple of the rotation binning."""
+        b = self.rotation_binning
+        return b * sfft.next_fast_len(
+            -(-int(np.ceil(2 * self.max_range / self.cell_size)) // b), real=True
+        )
+
+    @property
+    def rotation_binning(self) -> int:
+        """Pixels averaged per side for the rotation map: about 512 pixels across is enough."""
+        return max(1, int(np.ceil(2 * self.max_range / self.cell_size)) // ROTATION_MAP_PIXELS)
 
 
 @dataclass
@@ -43,8 +56,9 @@ class _Frame:
     azimuths: np.ndarray
     range_resolution: float
     range_offset: float
-    image: np.ndarray
+    image_hat: np.ndarray  # windowed spectrum of the map, for the translation correlation
     signature: np.ndarray
+    empty: bool
 
 
 def antenna_direction(azimuths: np.ndarray) -> int:
@@ -68,9 +82,11 @@ class RadarOdometry:
         self.p = params or OdometryParams()
         self.grid = CartesianGrid(self.p.cell_size, self.p.n_pixels)
         self.ppi = PpiCache(self.grid)
+        self.binning = self.p.rotation_binning
         self.rotation = RotationEstimator(
-            self.p.method, self.p.n_pixels, SignatureGrid(n_theta=self.p.n_theta)
+            self.p.method, self.p.n_pixels // self.binning, SignatureGrid(n_theta=self.p.n_theta)
         )
+        self.translation = TranslationCorrelator(radial_taper(self.p.n_pixels), self.p.cell_size)
         self.previous: _Frame | None = None
 
     def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float]:
@@ -81,7 +97,8 @@ class RadarOdometry:
             db = 10.0 * np.log10(np.maximum(power, 1e-6))
         else:
             db, dr = scan.power_db(), scan.range_resolution
-        level = np.clip(db - (np.median(db) + self.p.floor_db), 0.0, None).astype(np.float32)
+        floor = np.median(db[:, ::NOISE_FLOOR_STRIDE]) + self.p.floor_db
+        level = np.clip(db - floor, 0.0, None).astype(np.float32)
         ranges = scan.range_offset + dr * np.arange(db.shape[1])
         level[:, ranges < self.p.min_range] = 0.0
         return level, dr
@@ -89,15 +106,12 @@ class RadarOdometry:
     def _frame(self, scan: PolarScan) -> _Frame:
         polar, dr = self.intensity(scan)
         image = self.ppi.get(scan.azimuths, polar.shape[1], dr, scan.range_offset)(polar)
+        b, n = self.binning, self.p.n_pixels // self.binning
+        coarse = image.reshape(n, b, n, b).mean(axis=(1, 3)) if b > 1 else image
         return _Frame(
-            scan.t,
-            polar,
-            scan.azimuths,
-            dr,
-            scan.range_offset,
-            image,
-            self.rotation.signature(image),
-        )
+            scan.t, polar, scan.azimuths, dr, scan.range_offset, self.translation.spectrum(image),
+            self.rotation.signature(coarse), not np.any(image),
+        )  # fmt: skip
 
     def process(self, scan: PolarScan) -> RelativePose | None:
         frame = self._frame(scan)
@@ -109,11 +123,9 @@ class RadarOdometry:
         yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
         derotated_polar = rotate_polar(cur.polar, cur.azimuths, yaw)
         ppi = self.ppi.get(cur.azimuths, cur.polar.shape[1], cur.range_resolution, cur.range_offset)
-        trans = estimate_translation(
-            prev.image, ppi(derotated_polar), self.p.cell_size, self.rotation.taper
-        )
+        trans = self.translation.estimate(prev.image_hat, ppi(derotated_polar))
         quality = min(rot.psr, trans.psr)
-        empty = not (np.any(prev.image) and np.any(cur.image))
+        empty = prev.empty or cur.empty
         valid = bool(not empty and np.isfinite(quality) and quality >= self.p.min_psr)
         return RelativePose(
             prev.t,

@@ -104,7 +104,9 @@ class RotationEstimator:
     def estimate(self, previous: np.ndarray, current: np.ndarray) -> RotationEstimate:
         """Vehicle rotation from the previous map's signature to the current one's."""
         if self.method is RotationMethod.FOURIER_MELLIN:
-            peak = phase_correlate_2d(np.log1p(previous), np.log1p(current))
+            peak = phase_correlate_2d(
+                np.log1p(np.maximum(previous, 0)), np.log1p(np.maximum(current, 0))
+            )
             shift, psr = peak.shift[1], peak.psr
         else:
             peak = phase_correlate_axis(previous, current, axis=1)

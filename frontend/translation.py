@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import fft as sfft
 
-from frontend.correlation import phase_correlate_2d
+from frontend.correlation import find_peak, normalised_cross_power
 
 
 @dataclass(frozen=True)
@@ -36,11 +37,24 @@ def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndar
     return out
 
 
-def estimate_translation(
-    previous: np.ndarray, derotated: np.ndarray, cell_size: float, taper: np.ndarray
-) -> TranslationEstimate:
-    """d such that derotated(q) = previous(q + d); image rows are -x, columns -y."""
-    peak = phase_correlate_2d(previous * taper, derotated * taper)
-    return TranslationEstimate(
-        float(peak.shift[0] * cell_size), float(peak.shift[1] * cell_size), peak.psr
-    )
+class TranslationCorrelator:
+    """Windowed phase correlation of square maps of one size with real float32 FFTs.
+
+    The spectrum of a map is computed once (`spectrum`) and reused when it becomes the previous map.
+    """
+
+    def __init__(self, taper: np.ndarray, cell_size: float):
+        self.taper = taper
+        self.cell_size = cell_size
+
+    def spectrum(self, image: np.ndarray) -> np.ndarray:
+        return sfft.rfft2(image * self.taper, workers=1)
+
+    def estimate(self, previous_hat: np.ndarray, derotated: np.ndarray) -> TranslationEstimate:
+        """d such that derotated(q) = previous(q + d); image rows are -x, columns -y."""
+        cross = normalised_cross_power(self.spectrum(derotated), previous_hat)
+        surface = sfft.irfft2(cross, s=self.taper.shape, workers=1)
+        peak = find_peak(surface)
+        return TranslationEstimate(
+            float(peak.shift[0] * self.cell_size), float(peak.shift[1] * self.cell_size), peak.psr
+        )

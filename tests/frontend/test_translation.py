@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from frontend.rotation import radial_taper
-from frontend.translation import estimate_translation, rotate_polar
+from frontend.translation import TranslationCorrelator, rotate_polar
 from tests.frontend.synthetic import GRID, render, seen_from, world_points
 
 
@@ -13,7 +13,8 @@ def scene_map(dx: float, dy: float, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize("dx, dy", [(2.0, 0.0), (3.3, -0.4), (-1.2, 0.75)])
 def test_recovers_the_motion_in_the_previous_frame(dx, dy):
     before, after = scene_map(0.0, 0.0), scene_map(dx, dy)
-    est = estimate_translation(before, after, GRID.cell_size, radial_taper(GRID.n_pixels))
+    correlator = TranslationCorrelator(radial_taper(GRID.n_pixels), GRID.cell_size)
+    est = correlator.estimate(correlator.spectrum(before), after)
     assert est.dx == pytest.approx(dx, abs=0.15)
     assert est.dy == pytest.approx(dy, abs=0.15)
     assert est.psr > 10

@@ -1,0 +1,76 @@
+"""Front-end speed per scan pair on one core, at K2Pi size and at Navtech size.
+
+Times map + rotation + translation for each method, and prints the speed ratio of `radon` over
+`radon-explicit` in the same run with their angle difference.
+
+    python benchmarks/frontend.py [--pairs N]
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# This file is named like the `frontend` package: keep its folder off the import path.
+sys.path = [
+    p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))
+]
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, before numpy loads
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from frontend.odometry import RadarOdometry  # noqa: E402
+from frontend.rotation import RotationMethod  # noqa: E402
+from radarslam.odometry import params_for  # noqa: E402
+from sim.radar import K2PI, NAVTECH, PanoramicRadar  # noqa: E402
+from sim.scenarios import BuildContext, ScenarioName, build_scenario  # noqa: E402
+
+
+def scans(params, n: int):
+    ctx = BuildContext(params.range_max + 10, wall_spacing=params.wall_spacing)
+    built = build_scenario(
+        ScenarioName.URBAN, (n + 2) * params.revolution_s + 2, np.random.default_rng([0, 1]), ctx
+    )
+    radar = PanoramicRadar(params, built.scene, built.trajectory, seed=0)
+    return [radar.scan(k) for k in range(n + 1)]
+
+
+def time_pairs(data, method: RotationMethod) -> tuple[float, list[float], int]:
+    odo = RadarOdometry(params_for(data[0], method))
+    odo.process(data[0])
+    yaws, start = [], time.perf_counter()
+    for scan in data[1:]:
+        rel = odo.process(scan)
+        assert rel is not None
+        yaws.append(rel.dyaw)
+    return (time.perf_counter() - start) / (len(data) - 1), yaws, odo.p.n_pixels
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", type=int, default=10)
+    parser.add_argument("--explicit-pairs", type=int, default=2, help="radon-explicit is slow")
+    args = parser.parse_args()
+    for params in (K2PI, NAVTECH):
+        data = scans(params, args.pairs)
+        shape = data[0].power.shape
+        fast, fast_yaw, n_px = time_pairs(data, RotationMethod.RADON)
+        fm, _, _ = time_pairs(data, RotationMethod.FOURIER_MELLIN)
+        slow, slow_yaw, _ = time_pairs(
+            data[: args.explicit_pairs + 1], RotationMethod.RADON_EXPLICIT
+        )
+        diff = np.max(np.abs(np.array(fast_yaw[: len(slow_yaw)]) - np.array(slow_yaw)))
+        print(f"{params.name}: polar {shape[0]}x{shape[1]}, Cartesian {n_px}x{n_px}")
+        print(f"  radon           {1000 * fast:7.1f} ms/pair  {1 / fast:6.1f} Hz")
+        print(f"  fourier-mellin  {1000 * fm:7.1f} ms/pair  {1 / fm:6.1f} Hz")
+        print(f"  radon-explicit  {1000 * slow:7.1f} ms/pair  {1 / slow:6.1f} Hz")
+        ratio = f"radon is {slow / fast:.0f}x faster than radon-explicit"
+        print(f"  {ratio}; angle difference {diff:.2e} rad")
+
+
+if __name__ == "__main__":
+    main()
