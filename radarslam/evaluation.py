@@ -148,7 +148,11 @@ def _rpe(ref, traj) -> tuple[float, float]:
 
 
 def evaluate(est_path: Path, gt_path: Path) -> Evaluation:
-    est, gt = associate(read_tum(est_path), load_ground_truth(gt_path))
+    return evaluate_trajectories(read_tum(est_path), load_ground_truth(gt_path))
+
+
+def evaluate_trajectories(est: Trajectory2D, gt: Trajectory2D) -> Evaluation:
+    est, gt = associate(est, gt)
     rel_est, rel_gt = est.relative(), gt.relative()
     err = rel_est - rel_gt
     err[:, 2] = np.angle(np.exp(1j * err[:, 2]))

@@ -74,13 +74,13 @@ def run_odometry(
             progress(k, total)
     if not pairs:
         raise DatasetError(f"{path}: needs at least two scans for odometry")
-    motion = _motion(pairs, mode)
+    motion = filtered_motion(pairs, mode)
     traj = compose(motion, np.array(times))
     write_tum(out, traj)
     return OdometryResult(traj, pairs, sum(not p.valid for p in pairs))
 
 
-def _motion(pairs: list[RelativePose], mode: Mode) -> np.ndarray:
+def filtered_motion(pairs: list[RelativePose], mode: Mode) -> np.ndarray:
     if mode is Mode.ONLINE:
         stream = OnlinePostprocessor()
         rows = [row for p in pairs for row in stream.push(p.dx, p.dy, p.dyaw, p.valid)]
