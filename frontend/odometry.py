@@ -9,18 +9,20 @@ correlation. The covariance grows as the correlation peaks weaken; a pair whose 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import fft as sfft
 
 from frontend.fmcw import beat_to_power
-from frontend.ppi import CartesianGrid, PpiCache
+from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache
 from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid, radial_taper
 from frontend.translation import TranslationCorrelator, rotate_polar
 from radarslam.types import PolarScan, RelativePose, Window
 
 ROTATION_MAP_PIXELS = 512
+STILL = (0.0, 0.0, 0.0)
+RETRY_PSR = 3.0  # a pair this clear is trusted enough to re-run de-skew with its own motion
 NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
 
 
@@ -34,6 +36,7 @@ class OdometryParams:
     min_psr: float = 6.0  # weaker rotation or translation peaks flag the pair invalid
     n_theta: int = 360
     window: Window = Window.HANN  # range FFT window for beat-signal scans
+    deskew: bool = True  # move every ray to the scan time using the previous motion estimate
 
     @property
     def n_pixels(self) -> int:
@@ -54,11 +57,25 @@ class _Frame:
     t: float
     polar: np.ndarray
     azimuths: np.ndarray
+    ray_times: np.ndarray
+    velocity: tuple[float, float, float]  # (vx, vy, yaw rate) the map was de-skewed with
     range_resolution: float
     range_offset: float
-    image_hat: np.ndarray  # windowed spectrum of the map, for the translation correlation
-    signature: np.ndarray
-    empty: bool
+    image_hat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # windowed map spectrum
+    signature: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    empty: bool = True
+
+
+def _velocity(rel: RelativePose) -> tuple[float, float, float]:
+    dt = rel.t1 - rel.t0
+    return (rel.dx / dt, rel.dy / dt, rel.dyaw / dt)
+
+
+def _moved(used: tuple[float, float, float], found: tuple[float, float, float]) -> bool:
+    """True if the de-skew velocity was wrong enough to matter (0.5 m/s or 0.05 rad/s)."""
+    return bool(
+        np.hypot(used[0] - found[0], used[1] - found[1]) > 0.5 or abs(used[2] - found[2]) > 0.05
+    )
 
 
 def antenna_direction(azimuths: np.ndarray) -> int:
@@ -87,7 +104,20 @@ class RadarOdometry:
             self.p.method, self.p.n_pixels // self.binning, SignatureGrid(n_theta=self.p.n_theta)
         )
         self.translation = TranslationCorrelator(radial_taper(self.p.n_pixels), self.p.cell_size)
+        self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
         self.previous: _Frame | None = None
+        self.velocity = STILL
+
+    def _map(self, frame: _Frame, rotation: float = 0.0) -> np.ndarray:
+        """Cartesian map of a frame, de-skewed when its velocity is known, drawn rotated by phi."""
+        if frame.velocity == STILL:
+            polar = rotate_polar(frame.polar, frame.azimuths, rotation) if rotation else frame.polar
+            shape = (frame.polar.shape[1], frame.range_resolution, frame.range_offset)
+            return self.ppi.get(frame.azimuths, *shape)(polar)
+        return self.deskewer(
+            frame.polar, frame.azimuths, frame.ray_times, frame.t, frame.range_resolution,
+            frame.range_offset, frame.velocity, rotation,
+        )  # fmt: skip
 
     def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float]:
         """Polar intensity (dB above the noise floor, near range masked) and its bin size."""
@@ -105,38 +135,50 @@ class RadarOdometry:
 
     def _frame(self, scan: PolarScan) -> _Frame:
         polar, dr = self.intensity(scan)
-        image = self.ppi.get(scan.azimuths, polar.shape[1], dr, scan.range_offset)(polar)
+        velocity = self.velocity if self.p.deskew else STILL
+        geometry = (dr, scan.range_offset)
+        frame = _Frame(scan.t, polar, scan.azimuths, scan.ray_times, velocity, *geometry)
+        return self._draw(frame)
+
+    def _draw(self, frame: _Frame) -> _Frame:
+        """Map, translation spectrum and rotation signature of a frame at its velocity."""
+        image = self._map(frame)
         b, n = self.binning, self.p.n_pixels // self.binning
         coarse = image.reshape(n, b, n, b).mean(axis=(1, 3)) if b > 1 else image
-        return _Frame(
-            scan.t, polar, scan.azimuths, dr, scan.range_offset, self.translation.spectrum(image),
-            self.rotation.signature(coarse), not np.any(image),
-        )  # fmt: skip
+        frame.image_hat = self.translation.spectrum(image)
+        frame.signature = self.rotation.signature(coarse)
+        frame.empty = not np.any(image)
+        return frame
 
     def process(self, scan: PolarScan) -> RelativePose | None:
         frame = self._frame(scan)
         previous, self.previous = self.previous, frame
-        return None if previous is None else self._register(previous, frame)
+        if previous is None:
+            return None
+        rel = self._register(previous, frame)
+        if self.p.deskew and rel.quality >= RETRY_PSR and _moved(frame.velocity, _velocity(rel)):
+            # The prediction was off (start, acceleration): de-skew both scans with this motion.
+            velocity = _velocity(rel)
+            previous = self._draw(replace(previous, velocity=velocity))
+            frame = self._draw(replace(frame, velocity=velocity))
+            self.previous = frame
+            rel = self._register(previous, frame)
+        if rel.valid:
+            self.velocity = _velocity(rel)
+        return rel
 
     def _register(self, prev: _Frame, cur: _Frame) -> RelativePose:
         rot = self.rotation.estimate(prev.signature, cur.signature)
-        yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
-        derotated_polar = rotate_polar(cur.polar, cur.azimuths, yaw)
-        ppi = self.ppi.get(cur.azimuths, cur.polar.shape[1], cur.range_resolution, cur.range_offset)
-        trans = self.translation.estimate(prev.image_hat, ppi(derotated_polar))
+        yaw = rot.angle
+        if prev.velocity == STILL and cur.velocity == STILL:
+            yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
+        trans = self.translation.estimate(prev.image_hat, self._map(cur, yaw))
         quality = min(rot.psr, trans.psr)
-        empty = prev.empty or cur.empty
-        valid = bool(not empty and np.isfinite(quality) and quality >= self.p.min_psr)
-        return RelativePose(
-            prev.t,
-            cur.t,
-            trans.dx,
-            trans.dy,
-            yaw,
-            self._covariance(rot.psr, trans.psr),
-            quality,
-            valid,
+        valid = bool(
+            not (prev.empty or cur.empty) and np.isfinite(quality) and quality >= self.p.min_psr
         )
+        cov = self._covariance(rot.psr, trans.psr)
+        return RelativePose(prev.t, cur.t, trans.dx, trans.dy, yaw, cov, quality, valid)
 
     def _covariance(self, rot_psr: float, trans_psr: float) -> np.ndarray:
         """One bin (angle) or one cell (position) at the minimum PSR, shrinking as 1/PSR."""

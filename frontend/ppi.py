@@ -118,3 +118,57 @@ class PpiCache:
                 azimuths, n_bins, range_resolution, self.grid, range_offset
             )
         return self._cache[key]
+
+
+class DeskewingResampler:
+    """Polar to Cartesian at one reference time, each ray moved by the vehicle motion at its time.
+
+    With a constant velocity (vx, vy, yaw rate) in the sensor frame, the sensor at ray time t_i sits
+    at (v dt, w dt) relative to the reference, dt = t_i - t_ref; a map pixel q (reference frame) is
+    therefore seen by its ray at R(-w dt)(q - v dt). An extra `rotation` phi draws every point at
+    R(phi) q, as de-rotation by phi does. Computed per scan, so slower than PolarToCartesian.
+    """
+
+    def __init__(self, grid: CartesianGrid, max_range: float):
+        self.grid = grid
+        x, y = grid.xy()
+        inside = np.hypot(x, y).ravel() <= max_range
+        self.pixels = np.flatnonzero(inside)
+        self.x, self.y = x.ravel()[inside], y.ravel()[inside]
+
+    def __call__(
+        self,
+        polar: np.ndarray,
+        azimuths: np.ndarray,
+        ray_times: np.ndarray,
+        t_ref: float,
+        range_resolution: float,
+        range_offset: float,
+        velocity: tuple[float, float, float],
+        rotation: float = 0.0,
+    ) -> np.ndarray:
+        vx, vy, w = velocity
+        c, s = np.cos(rotation), np.sin(rotation)
+        qx, qy = c * self.x + s * self.y, -s * self.x + c * self.y
+        dt = _ray_time_at(azimuths, ray_times, np.arctan2(qy, qx)) - t_ref
+        px, py = qx - vx * dt, qy - vy * dt
+        cw, sw = np.cos(w * dt), np.sin(w * dt)
+        rx, ry = cw * px + sw * py, -sw * px + cw * py
+        rows0, rows1, w_az = _azimuth_weights(azimuths, np.arctan2(ry, rx))
+        f = (np.hypot(rx, ry) - range_offset) / range_resolution
+        b0 = np.floor(f).astype(np.int64)
+        ok = (f >= 0) & (b0 + 1 < polar.shape[1])
+        b0, w_r = np.where(ok, b0, 0), np.where(ok, f - b0, 0.0)
+        value = (1 - w_az) * ((1 - w_r) * polar[rows0, b0] + w_r * polar[rows0, b0 + 1])
+        value += w_az * ((1 - w_r) * polar[rows1, b0] + w_r * polar[rows1, b0 + 1])
+        image = np.zeros(self.grid.n_pixels**2, np.float32)
+        image[self.pixels] = np.where(ok, value, 0.0)
+        return image.reshape(self.grid.n_pixels, self.grid.n_pixels)
+
+
+def _ray_time_at(azimuths: np.ndarray, ray_times: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    order = np.argsort(azimuths)
+    az = azimuths[order]
+    az_ext = np.concatenate([[az[-1] - 2 * np.pi], az, [az[0] + 2 * np.pi]])
+    t = ray_times[order]
+    return np.interp(angles, az_ext, np.concatenate([[t[-1]], t, [t[0]]]))
