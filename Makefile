@@ -24,6 +24,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/sim.py
+	$(BIN)/python benchmarks/frontend.py
+	$(BIN)/python benchmarks/odometry.py
 
 clean:
 	rm -rf $(VENV) demo-output
