@@ -1,11 +1,19 @@
-"""`radarslam demo`: the built-in example, run end to end on an embedded default scenario."""
+"""`radarslam demo`: the built-in example, run end to end on an embedded default scenario.
+
+Until the SLAM back-end lands, the demo runs simulate -> info -> quick-look -> radar odometry ->
+evaluation against the simulator's ground truth.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from frontend.postprocess import Mode
+from frontend.rotation import RotationMethod
 from radarslam.config import SimulationConfig
 from radarslam.datasets import open_dataset
+from radarslam.evaluation import evaluate, format_evaluation
+from radarslam.odometry import run_odometry
 from radarslam.quicklook import quicklook_from_dataset
 from radarslam.report import format_summary
 from radarslam.simulation import Progress, simulate
@@ -17,7 +25,7 @@ DEMO_CONFIG = SimulationConfig(
 
 
 def run_demo(out: Path, progress: Progress | None = None) -> list[str]:
-    """Simulate, summarise and plot. The demo owns `out` and replaces its own earlier outputs."""
+    """The demo owns `out` and replaces its own earlier outputs."""
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "orchard"
     simulate(DEMO_CONFIG, bag, force=True, progress=progress)
@@ -25,4 +33,15 @@ def run_demo(out: Path, progress: Progress | None = None) -> list[str]:
     summary = format_summary(reader.summary())
     (out / "info.txt").write_text(summary + "\n")
     figure = quicklook_from_dataset(reader, out / "quicklook.png")
-    return [summary, f"wrote {bag}, {out / 'info.txt'} and {figure}"]
+    run_odometry(bag, out / "odometry.tum", RotationMethod.RADON, Mode.OFFLINE, progress)
+    report = format_evaluation(evaluate(out / "odometry.tum", bag))
+    (out / "evaluation.txt").write_text(report + "\n")
+    written = ", ".join(str(p) for p in (bag, out / "info.txt", figure, out / "odometry.tum"))
+    return [
+        summary,
+        "",
+        "radar odometry against ground truth:",
+        report,
+        "",
+        f"wrote {written}, evaluation.txt",
+    ]

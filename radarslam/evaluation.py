@@ -114,22 +114,30 @@ def _evo(traj: Trajectory2D):
     return PoseTrajectory3D(poses_se3=poses, timestamps=traj.t)
 
 
+def align_se2(est: Trajectory2D, gt: Trajectory2D) -> Trajectory2D:
+    """The estimate moved by the planar rigid transform that best fits it to the ground truth.
+
+    Closed-form least squares (Kabsch/Umeyama in 2D); unlike evo's 3D alignment it is well defined
+    for a straight drive too.
+    """
+    p = np.column_stack([est.x, est.y])
+    q = np.column_stack([gt.x, gt.y])
+    pm, qm = p.mean(axis=0), q.mean(axis=0)
+    h = (p - pm).T @ (q - qm)
+    theta = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+    c, s = math.cos(theta), math.sin(theta)
+    moved = (p - pm) @ np.array([[c, s], [-s, c]]) + qm
+    return Trajectory2D(est.t, moved[:, 0], moved[:, 1], np.angle(np.exp(1j * (est.yaw + theta))))
+
+
 def ate_rpe(est: Trajectory2D, gt: Trajectory2D) -> tuple[float, float, float]:
-    """ATE RMSE after SE(3) Umeyama alignment, and RPE RMSE between consecutive scans (evo)."""
-    import copy
-
+    """ATE RMSE after SE(2) alignment, and RPE RMSE between consecutive scans (evo)."""
     from evo.core import metrics
-    from evo.core.geometry import GeometryException
 
-    ref, traj = _evo(gt), _evo(est)
-    aligned = copy.deepcopy(traj)
-    try:
-        aligned.align(ref)
-    except GeometryException:  # too few or collinear poses: no unique alignment
-        return math.nan, *_rpe(ref, traj)
+    ref = _evo(gt)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((ref, aligned))
-    return ape.get_statistic(metrics.StatisticsType.rmse), *_rpe(ref, traj)
+    ape.process_data((ref, _evo(align_se2(est, gt))))
+    return ape.get_statistic(metrics.StatisticsType.rmse), *_rpe(ref, _evo(est))
 
 
 def _rpe(ref, traj) -> tuple[float, float]:
@@ -160,8 +168,6 @@ def evaluate_trajectories(est: Trajectory2D, gt: Trajectory2D) -> Evaluation:
     ate, rpe_t, rpe_r = ate_rpe(est, gt)
     length = float(gt.path_length()[-1])
     notes = [] if n_seg else [f"path of {length:.0f} m is shorter than the 100 m KITTI segments"]
-    if math.isnan(ate):
-        notes.append("ATE needs at least three non-collinear poses to align; not computed")
     return Evaluation(
         len(err), RobustStats.of(err[:, 2]), RobustStats.of(err[:, 0]), RobustStats.of(err[:, 1]),
         kt, kr, n_seg, ate, rpe_t, rpe_r, length, notes,
@@ -190,8 +196,7 @@ def format_evaluation(e: Evaluation) -> str:
             f"KITTI drift: {e.kitti_translation_pct:.3f} % translation, "
             f"{e.kitti_rotation_deg_per_100m:.4f} deg/100 m rotation ({e.kitti_segments} segments)"
         )
-    if not math.isnan(e.ate_rmse_m):
-        lines.append(f"ATE RMSE (aligned): {e.ate_rmse_m:.3f} m")
+    lines.append(f"ATE RMSE (SE(2)-aligned): {e.ate_rmse_m:.3f} m")
     lines.append(
         f"RPE RMSE per scan: {e.rpe_translation_rmse_m:.4f} m, {e.rpe_rotation_rmse_deg:.4f} deg"
     )

@@ -139,7 +139,8 @@ def test_demo_runs_end_to_end(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(demo, "DEMO_CONFIG", demo.DEMO_CONFIG.model_copy(update={"duration": 50.0}))
     code, out, _ = run(capsys, "demo", "--out", tmp_path / "d")
     assert code == 0
-    assert {p.name for p in (tmp_path / "d").iterdir()} == {"orchard", "info.txt", "quicklook.png"}
-    assert (
-        "gnss_outage 40-80 s" in (tmp_path / "d" / "info.txt").read_text() or "gnss_outage" in out
-    )
+    names = {p.name for p in (tmp_path / "d").iterdir()}
+    assert names == {"orchard", "info.txt", "quicklook.png", "odometry.tum", "evaluation.txt"}
+    assert "gnss_outage 40-50 s" in (tmp_path / "d" / "info.txt").read_text()  # clipped to the run
+    report = (tmp_path / "d" / "evaluation.txt").read_text()
+    assert "iqr" in out and "ATE RMSE" in report and "49 scan pairs" in report

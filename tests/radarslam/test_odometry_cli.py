@@ -82,3 +82,15 @@ def test_kitti_drift_of_a_known_scale_error():
     est = Trajectory2D(t, gt.x * 1.02, gt.y, gt.yaw)
     trans, rot, n = kitti_drift(est, gt)
     assert trans == pytest.approx(2.0, abs=1e-6) and rot == pytest.approx(0.0, abs=1e-9) and n > 0
+
+
+def test_se2_alignment_recovers_a_rigid_offset_even_on_a_straight_line():
+    from radarslam.evaluation import align_se2, ate_rpe
+
+    t = np.arange(20.0)
+    gt = Trajectory2D(t, 2.0 * t, np.zeros(20), np.zeros(20))
+    c, s = np.cos(0.3), np.sin(0.3)
+    est = Trajectory2D(t, c * gt.x - s * gt.y + 5, s * gt.x + c * gt.y - 2, gt.yaw + 0.3)
+    aligned = align_se2(est, gt)
+    np.testing.assert_allclose([aligned.x, aligned.y], [gt.x, gt.y], atol=1e-9)
+    assert ate_rpe(est, gt)[0] == pytest.approx(0.0, abs=1e-9)
