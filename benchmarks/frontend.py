@@ -1,7 +1,7 @@
 """Front-end speed per scan pair on one core, at K2Pi size and at Navtech size.
 
-Times map + rotation + translation for each method, and prints the speed ratio of `radon` over
-`radon-explicit` in the same run with their angle difference.
+Times map + rotation + translation for each method (without de-skew, and `radon` with it), and
+prints the speed ratio of `radon` over `radon-explicit` in the same run with their angle difference.
 
     python benchmarks/frontend.py [--pairs N]
 """
@@ -39,8 +39,10 @@ def scans(params, n: int):
     return [radar.scan(k) for k in range(n + 1)]
 
 
-def time_pairs(data, method: RotationMethod) -> tuple[float, list[float], int]:
-    odo = RadarOdometry(params_for(data[0], method))
+def time_pairs(
+    data, method: RotationMethod, deskew: bool = False
+) -> tuple[float, list[float], int]:
+    odo = RadarOdometry(params_for(data[0], method, deskew))
     odo.process(data[0])
     yaws, start = [], time.perf_counter()
     for scan in data[1:]:
@@ -60,12 +62,14 @@ def main() -> None:
         shape = data[0].power.shape
         fast, fast_yaw, n_px = time_pairs(data, RotationMethod.RADON)
         fm, _, _ = time_pairs(data, RotationMethod.FOURIER_MELLIN)
+        deskewed, _, _ = time_pairs(data, RotationMethod.RADON, deskew=True)
         slow, slow_yaw, _ = time_pairs(
             data[: args.explicit_pairs + 1], RotationMethod.RADON_EXPLICIT
         )
         diff = np.max(np.abs(np.array(fast_yaw[: len(slow_yaw)]) - np.array(slow_yaw)))
         print(f"{params.name}: polar {shape[0]}x{shape[1]}, Cartesian {n_px}x{n_px}")
         print(f"  radon           {1000 * fast:7.1f} ms/pair  {1 / fast:6.1f} Hz")
+        print(f"  radon + de-skew {1000 * deskewed:7.1f} ms/pair  {1 / deskewed:6.1f} Hz (default)")
         print(f"  fourier-mellin  {1000 * fm:7.1f} ms/pair  {1 / fm:6.1f} Hz")
         print(f"  radon-explicit  {1000 * slow:7.1f} ms/pair  {1 / slow:6.1f} Hz")
         ratio = f"radon is {slow / fast:.0f}x faster than radon-explicit"

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
+from scipy.ndimage import map_coordinates
 
 
 @dataclass(frozen=True)
@@ -123,10 +124,11 @@ class PpiCache:
 class DeskewingResampler:
     """Polar to Cartesian at one reference time, each ray moved by the vehicle motion at its time.
 
-    With a constant velocity (vx, vy, yaw rate) in the sensor frame, the sensor at ray time t_i sits
-    at (v dt, w dt) relative to the reference, dt = t_i - t_ref; a map pixel q (reference frame) is
-    therefore seen by its ray at R(-w dt)(q - v dt). An extra `rotation` phi draws every point at
-    R(phi) q, as de-rotation by phi does. Computed per scan, so slower than PolarToCartesian.
+    With a constant velocity (vx, vy, yaw rate w) in the sensor frame, the sensor at ray time t_i
+    sits at (v dt, w dt) relative to the reference, dt = t_i - t_ref; a map pixel q (reference
+    frame) is seen by its ray at R(-w dt)(q - v dt) ~ q - v dt - w dt J q. The displacement is
+    applied to each pixel's cached polar position to first order, then the polar data are sampled
+    bilinearly. An extra `rotation` phi draws every point at R(phi) q, as de-rotation by phi does.
     """
 
     def __init__(self, grid: CartesianGrid, max_range: float):
@@ -135,6 +137,23 @@ class DeskewingResampler:
         inside = np.hypot(x, y).ravel() <= max_range
         self.pixels = np.flatnonzero(inside)
         self.x, self.y = x.ravel()[inside], y.ravel()[inside]
+        self.x, self.y = self.x.astype(np.float32), self.y.astype(np.float32)
+        self.r0 = np.hypot(self.x, self.y)
+        self.a0 = np.arctan2(self.y, self.x)
+        self._key: bytes | None = None
+
+    def _azimuth_geometry(self, azimuths: np.ndarray) -> None:
+        """Sorted-ray position of every pixel and the local ray spacing, once per azimuth set."""
+        key = np.asarray(azimuths, dtype=float).tobytes()
+        if key == self._key:
+            return
+        self.order = np.argsort(azimuths)
+        az = azimuths[self.order]
+        az_ext = np.concatenate([[az[-1] - 2 * np.pi], az, [az[0] + 2 * np.pi]])
+        j = np.clip(np.searchsorted(az_ext, self.a0), 1, len(az_ext) - 1)
+        self.spacing = (az_ext[j] - az_ext[j - 1]).astype(np.float32)
+        self.pos0 = ((j - 1) + (self.a0 - az_ext[j - 1]) / self.spacing - 1.0).astype(np.float32)
+        self._key = key
 
     def __call__(
         self,
@@ -147,28 +166,44 @@ class DeskewingResampler:
         velocity: tuple[float, float, float],
         rotation: float = 0.0,
     ) -> np.ndarray:
+        dt_ray = (ray_times - t_ref).astype(np.float32)
+        if rotation:
+            # Rotating the scan moves each ray's data, and its time, to azimuth + phi.
+            polar = rotate_polar(polar, azimuths, rotation)
+            dt_ray = rotate_polar(dt_ray[:, None], azimuths, rotation)[:, 0]
+            c, s = np.cos(rotation), np.sin(rotation)
+            velocity = (
+                c * velocity[0] - s * velocity[1],
+                s * velocity[0] + c * velocity[1],
+                velocity[2],
+            )
+        self._azimuth_geometry(azimuths)
+        n = len(azimuths)
+        sorted_dt = dt_ray[self.order]
+        dt = np.interp(self.pos0, np.arange(n + 1), np.append(sorted_dt, sorted_dt[0]))
         vx, vy, w = velocity
-        c, s = np.cos(rotation), np.sin(rotation)
-        qx, qy = c * self.x + s * self.y, -s * self.x + c * self.y
-        dt = _ray_time_at(azimuths, ray_times, np.arctan2(qy, qx)) - t_ref
-        px, py = qx - vx * dt, qy - vy * dt
-        cw, sw = np.cos(w * dt), np.sin(w * dt)
-        rx, ry = cw * px + sw * py, -sw * px + cw * py
-        rows0, rows1, w_az = _azimuth_weights(azimuths, np.arctan2(ry, rx))
-        f = (np.hypot(rx, ry) - range_offset) / range_resolution
-        b0 = np.floor(f).astype(np.int64)
-        ok = (f >= 0) & (b0 + 1 < polar.shape[1])
-        b0, w_r = np.where(ok, b0, 0), np.where(ok, f - b0, 0.0)
-        value = (1 - w_az) * ((1 - w_r) * polar[rows0, b0] + w_r * polar[rows0, b0 + 1])
-        value += w_az * ((1 - w_r) * polar[rows1, b0] + w_r * polar[rows1, b0 + 1])
+        dx = -vx * dt + w * dt * self.y
+        dy = -vy * dt - w * dt * self.x
+        r = self.r0 + (self.x * dx + self.y * dy) / self.r0
+        pos = self.pos0 + (self.x * dy - self.y * dx) / (self.r0**2 * self.spacing)
+        f = (r - range_offset) / range_resolution
+        coords = np.stack([pos, f])
+        sampled = map_coordinates(polar[self.order], coords, order=1, mode="grid-wrap")
         image = np.zeros(self.grid.n_pixels**2, np.float32)
-        image[self.pixels] = np.where(ok, value, 0.0)
+        image[self.pixels] = np.where((f >= 0) & (f <= polar.shape[1] - 1), sampled, 0.0)
         return image.reshape(self.grid.n_pixels, self.grid.n_pixels)
 
 
-def _ray_time_at(azimuths: np.ndarray, ray_times: np.ndarray, angles: np.ndarray) -> np.ndarray:
+def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndarray:
+    """Polar data as if every ray had been taken at azimuth + phi (blend of neighbour rays)."""
     order = np.argsort(azimuths)
-    az = azimuths[order]
-    az_ext = np.concatenate([[az[-1] - 2 * np.pi], az, [az[0] + 2 * np.pi]])
-    t = ray_times[order]
-    return np.interp(angles, az_ext, np.concatenate([[t[-1]], t, [t[0]]]))
+    az = np.unwrap(azimuths[order])
+    source = np.mod(azimuths[order] - phi - az[0], 2 * np.pi) + az[0]
+    ext_az = np.concatenate([az, [az[0] + 2 * np.pi]])
+    pos = np.interp(source, ext_az, np.arange(len(az) + 1))
+    lo = np.floor(pos).astype(int)
+    w = (pos - lo).astype(np.float32)[:, None]
+    rows = order[lo % len(az)], order[(lo + 1) % len(az)]
+    out = np.empty_like(polar, dtype=np.float32)
+    out[order] = (1 - w) * polar[rows[0]] + w * polar[rows[1]]
+    return out

@@ -13,6 +13,9 @@ import numpy as np
 from scipy import fft as sfft
 
 from frontend.correlation import find_peak, normalised_cross_power
+from frontend.ppi import rotate_polar
+
+__all__ = ["TranslationCorrelator", "TranslationEstimate", "rotate_polar"]
 
 
 @dataclass(frozen=True)
@@ -20,21 +23,6 @@ class TranslationEstimate:
     dx: float  # m, longitudinal, frame of the previous scan
     dy: float  # m, lateral
     psr: float
-
-
-def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndarray:
-    """Polar data as if every ray had been taken at azimuth + phi (blend of neighbour rays)."""
-    order = np.argsort(azimuths)
-    az = np.unwrap(azimuths[order])
-    source = np.mod(azimuths[order] - phi - az[0], 2 * np.pi) + az[0]
-    ext_az = np.concatenate([az, [az[0] + 2 * np.pi]])
-    pos = np.interp(source, ext_az, np.arange(len(az) + 1))
-    lo = np.floor(pos).astype(int)
-    w = (pos - lo).astype(np.float32)[:, None]
-    rows = order[lo % len(az)], order[(lo + 1) % len(az)]
-    out = np.empty_like(polar, dtype=np.float32)
-    out[order] = (1 - w) * polar[rows[0]] + w * polar[rows[1]]
-    return out
 
 
 class TranslationCorrelator:

@@ -124,6 +124,9 @@ def odometry(
     out: Annotated[Path, typer.Option("--out", help="TUM trajectory to write, one pose per scan")],
     method: RotationMethod = RotationMethod.RADON,
     mode: Mode = Mode.OFFLINE,
+    deskew: Annotated[
+        bool, typer.Option(help="correct motion distortion (slower, more accurate)")
+    ] = True,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Radar-only odometry (Radon-Fourier rotation, phase-correlation translation)."""
@@ -134,7 +137,7 @@ def odometry(
     check_output(out, force)
     open_dataset(path)
     with progress_bar(f"odometry {method.value}") as update:
-        result = run_odometry(path, out, method, mode, update)
+        result = run_odometry(path, out, method, mode, update, deskew)
     flagged = f"{result.n_invalid} of {len(result.pairs)} pairs flagged invalid"
     typer.echo(f"wrote {out}: {len(result.trajectory)} poses, {flagged}")
 

@@ -27,11 +27,11 @@ class OdometryResult:
     n_invalid: int
 
 
-def params_for(scan: PolarScan, method: RotationMethod) -> OdometryParams:
+def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> OdometryParams:
     """Map size from the sensor: at most ~1000 pixels across, no finer than the range bins."""
     max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
     cell = max(scan.range_resolution, 2 * max_range / (MAX_MAP_PIXELS - 1))
-    return OdometryParams(method=method, cell_size=cell, max_range=max_range)
+    return OdometryParams(method=method, cell_size=cell, max_range=max_range, deskew=deskew)
 
 
 def _n_bins(scan: PolarScan) -> int:
@@ -54,7 +54,12 @@ def scans_of(path: Path):
 
 
 def run_odometry(
-    path: Path, out: Path, method: RotationMethod, mode: Mode, progress: Progress | None = None
+    path: Path,
+    out: Path,
+    method: RotationMethod,
+    mode: Mode,
+    progress: Progress | None = None,
+    deskew: bool = True,
 ) -> OdometryResult:
     total, scans = scans_of(path)
     odo: RadarOdometry | None = None
@@ -65,7 +70,7 @@ def run_odometry(
             raise DatasetError(
                 f"{path}: scan {k} at t={scan.t:.6f} s is not after the previous one"
             )
-        odo = odo or RadarOdometry(params_for(scan, method))
+        odo = odo or RadarOdometry(params_for(scan, method, deskew))
         rel = odo.process(scan)
         times.append(scan.t)
         if rel is not None:
