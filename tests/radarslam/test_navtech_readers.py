@@ -1,3 +1,4 @@
+import os
 import shutil
 from pathlib import Path
 
@@ -9,7 +10,11 @@ from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
 from radarslam.types import GroundTruthPose, PolarScan
 
-SAMPLE = Path(__file__).resolve().parents[3] / "shared" / "data" / "oxford-sample"
+SAMPLE = Path(
+    os.environ.get(
+        "RADARSLAM_OXFORD_SAMPLE", Path(__file__).resolve().parents[3] / "shared/data/oxford-sample"
+    )
+)
 needs_sample = pytest.mark.skipif(not SAMPLE.is_dir(), reason="Oxford sample data not present")
 
 
@@ -175,3 +180,14 @@ def test_radiate_folder(tmp_path):
     (root / "Navtech_Polar.txt").write_text("Frame: 000001 Time: 5.0\nFrame: 000002 Time: 4.0\n")
     with pytest.raises(DatasetError, match="not increasing"):
         list(open_dataset(root).records())
+
+
+def test_odometry_cli_on_a_broken_folder_is_one_line_and_leaves_no_output(tmp_path, capsys):
+    from tests.radarslam.test_cli import assert_one_line_error, run
+
+    root = oxford_folder(tmp_path / "ox")
+    victim = sorted((root / "radar").glob("*.png"))[2]
+    victim.write_bytes(victim.read_bytes()[:300])
+    code, _, err = run(capsys, "odometry", root, "--out", tmp_path / "est.tum")
+    assert_one_line_error(code, err, "cannot read PNG", victim.name)
+    assert not any(p.name.endswith(".tum") or ".partial" in p.name for p in tmp_path.iterdir())
