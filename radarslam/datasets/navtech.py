@@ -19,6 +19,7 @@ from abc import abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -159,22 +160,30 @@ def _truth_records(gt: Trajectory2D, stamps: np.ndarray, path: Path) -> Iterator
         yield GroundTruthPose(float(t), float(x), float(y), float(yaw))
 
 
+class OxfordPngFolder(NavtechFolder):
+    """A folder of Oxford-layout PNGs named by their timestamp."""
+
+    scan_dir: ClassVar[str]
+    LAYOUT: ClassVar[PngLayout]
+
+    def scan_files(self) -> list[tuple[float, Path]]:
+        return stamped_files(self.path / self.scan_dir, self.LAYOUT.time_scale)
+
+    def parse(self, path: Path, stamp: float) -> PolarScan:
+        return parse_oxford_png(path, self.LAYOUT, stamp)
+
+
 @register
-class OxfordRadar(NavtechFolder):
+class OxfordRadar(OxfordPngFolder):
     """Oxford Radar RobotCar: radar/<us>.png, radar.timestamps, gt/radar_odometry.csv."""
 
     format_name = "oxford-radar-robotcar"
+    scan_dir = "radar"
     LAYOUT = PngLayout(3768, 0.0432, 1e-6)
 
     @classmethod
     def detect(cls, path: Path) -> bool:
         return (path / "radar").is_dir() and (path / "radar.timestamps").is_file()
-
-    def scan_files(self) -> list[tuple[float, Path]]:
-        return stamped_files(self.path / "radar", 1e-6)
-
-    def parse(self, path: Path, stamp: float) -> PolarScan:
-        return parse_oxford_png(path, self.LAYOUT, stamp)
 
     def ground_truth(self) -> Trajectory2D | None:
         csv = self.path / "gt" / "radar_odometry.csv"
@@ -201,21 +210,16 @@ def oxford_odometry(csv: Path) -> Trajectory2D:
 
 
 @register
-class MulRan(NavtechFolder):
+class MulRan(OxfordPngFolder):
     """MulRan: polar_oxford_form/<ns>.png (3360 bins of 0.05952 m), global_pose.csv (t_ns, 3x4)."""
 
     format_name = "mulran"
+    scan_dir = "polar_oxford_form"
     LAYOUT = PngLayout(3360, 0.05952, 1e-9)
 
     @classmethod
     def detect(cls, path: Path) -> bool:
         return (path / "polar_oxford_form").is_dir()
-
-    def scan_files(self) -> list[tuple[float, Path]]:
-        return stamped_files(self.path / "polar_oxford_form", 1e-9)
-
-    def parse(self, path: Path, stamp: float) -> PolarScan:
-        return parse_oxford_png(path, self.LAYOUT, stamp)
 
     def ground_truth(self) -> Trajectory2D | None:
         csv = self.path / "global_pose.csv"
@@ -240,17 +244,16 @@ BOREAS_NEW_RESOLUTION_AFTER = 1632182400.0  # s: sequences after this use 0.0438
 
 
 @register
-class Boreas(NavtechFolder):
+class Boreas(OxfordPngFolder):
     """Boreas: radar/<us>.png stamped at the middle azimuth, applanix/radar_poses.csv."""
 
     format_name = "boreas"
+    scan_dir = "radar"
+    LAYOUT = PngLayout(0, 0.0596, 1e-6)  # bins and their size vary by sequence; see parse
 
     @classmethod
     def detect(cls, path: Path) -> bool:
         return (path / "radar").is_dir() and (path / "applanix").is_dir()
-
-    def scan_files(self) -> list[tuple[float, Path]]:
-        return stamped_files(self.path / "radar", 1e-6)
 
     def parse(self, path: Path, stamp: float) -> PolarScan:
         bin_size = 0.04381 if stamp > BOREAS_NEW_RESOLUTION_AFTER else 0.0596
