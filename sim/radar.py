@@ -36,7 +36,9 @@ OCCLUSION_CELLS = 1440
 OCCLUSION_TOLERANCE = 0.35  # m: a scatterer is not hidden by its own trunk or wall
 RAY_GROUPS = 8  # rays sharing one occlusion map (k2pi at 10 m/s: 1.25 m of travel)
 RAYS_PER_BLOCK = 8  # rays evaluated against one candidate set
-STRONG_SNR = 1e3  # returns above this get the wide range kernel (far side lobes above the noise)
+# Range-kernel half-widths (native bins) by SNR: a return only needs the side lobes that stay
+# above a tenth of the noise (Hann side lobes: -31 dB at 2.5 bins, -41 at 3.5, -53 at 5.5).
+KERNEL_TIERS = ((30.0, 2), (1e3, 3), (np.inf, 6))
 
 
 class Fidelity(StrEnum):
@@ -232,8 +234,10 @@ class PanoramicRadar:
         nominal = sign * 2 * np.pi * np.arange(params.n_rays) / params.n_rays
         self.azimuths = np.asarray(wrap_angle(nominal + jitter))
         self.scatterer_phase = rng.uniform(0, 2 * np.pi, len(scene.xy))
-        self.kernel = RangeKernel(params.window, params.zero_pad)
-        self.kernel_narrow = RangeKernel(params.window, params.zero_pad, half_width=3)
+        self.kernels = [
+            (limit, RangeKernel(params.window, params.zero_pad, half_width=h))
+            for limit, h in KERNEL_TIERS
+        ]
         self.looks = np.array([SPECKLE_LOOKS[Kind(k)] for k in range(len(Kind))])[scene.kind]
         self.snr_1m = params.snr_constant()
         self.specular = np.any(scene.normal != 0, axis=1)
@@ -388,8 +392,10 @@ class PanoramicRadar:
         n_rays, n_bins = self.p.n_rays, self.p.n_bins
         position = self._apparent_range(pairs) / self.p.range_resolution
         signal = np.zeros(n_rays * n_bins)
-        strong = pairs.snr > STRONG_SNR
-        for kernel, sel in ((self.kernel_narrow, ~strong), (self.kernel, strong)):
+        lower = 0.0
+        for limit, kernel in self.kernels:
+            sel = (pairs.snr > lower) & (pairs.snr <= limit)
+            lower = limit
             bins, power = kernel.spread(position[sel], pairs.snr[sel])
             ok = (bins >= 0) & (bins < n_bins)
             flat = (pairs.ray[sel, None] * n_bins + bins)[ok]
