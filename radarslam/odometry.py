@@ -44,9 +44,7 @@ def _n_bins(scan: PolarScan) -> int:
 def scans_of(path: Path):
     reader = open_dataset(path)
     summary = reader.summary()
-    total = next(
-        (s.count for s in summary.streams if s.kind.endswith("PolarScan") or s.name == "radar"), 0
-    )
+    total = next((s.count for s in summary.streams if "PolarScan" in s.kind), 0)
     if total == 0:
         raise DatasetError(f"{path}: holds no panoramic radar scans")
     scans = (r for r in reader.records() if isinstance(r, PolarScan))

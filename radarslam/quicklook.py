@@ -45,9 +45,11 @@ def quicklook_data(
         max_range = scan.range_offset + dr * polar_db.shape[1]
         extent = max_range
         grid = CartesianGrid(2 * max_range / PPI_PIXELS, PPI_PIXELS)
-        ppi = PolarToCartesian(scan.azimuths, polar_db.shape[1], dr, grid, scan.range_offset)(
-            polar_db
+        pooled, pooled_dr = max_pool_bins(polar_db, dr, grid.cell_size)
+        to_map = PolarToCartesian(
+            scan.azimuths, pooled.shape[1], pooled_dr, grid, scan.range_offset
         )
+        ppi = to_map(pooled)
     empty = np.zeros((0, 2))
     return QuickLookData(
         title=title,

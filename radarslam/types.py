@@ -6,7 +6,6 @@ float seconds.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 
@@ -157,17 +156,6 @@ class GnssFix:
     altitude: float
     status: FixStatus
     covariance: tuple[float, ...] = field(default=(0.0,) * 9)
-
-    @property
-    def has_fix(self) -> bool:
-        return self.status is not FixStatus.NO_FIX and math.isfinite(self.latitude)
-
-
-@dataclass(frozen=True)
-class Pose2:
-    x: float
-    y: float
-    yaw: float
 
 
 @dataclass(frozen=True)

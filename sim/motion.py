@@ -61,9 +61,6 @@ class Trajectory:
     def yaw_rate_at(self, t: np.ndarray | float) -> np.ndarray:
         return np.interp(t, self.t, self.yaw_rate)
 
-    def distance_at(self, t: np.ndarray | float) -> np.ndarray:
-        return np.interp(t, self.t, self.distance)
-
     def xy(self) -> np.ndarray:
         return np.column_stack([self.x, self.y])
 

@@ -15,7 +15,7 @@ Two fidelity levels:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
 
@@ -483,7 +483,3 @@ def _fill_walls(depth: np.ndarray, walls: np.ndarray, origin: np.ndarray) -> Non
         s = (p0[seg, 0] * u[:, 1] - p0[seg, 1] * u[:, 0]) / denom
     hit = np.isfinite(dist) & (dist > 0) & (s >= -0.01) & (s <= 1.01)
     np.minimum.at(depth, cells[hit] % n_cells, dist[hit])
-
-
-def with_options(params: PanoramicRadarParams, **changes) -> PanoramicRadarParams:
-    return replace(params, **changes)
