@@ -23,6 +23,7 @@ from radarslam.types import PolarScan, RelativePose, Window
 ROTATION_MAP_PIXELS = 512
 STILL = (0.0, 0.0, 0.0)
 RETRY_PSR = 3.0  # a pair this clear is trusted enough to re-run de-skew with its own motion
+SPEED_GUESSES = (5.0, 10.0, 15.0, 20.0)  # m/s forward, tried when a pair cannot be registered
 NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
 
 
@@ -156,16 +157,34 @@ class RadarOdometry:
         if previous is None:
             return None
         rel = self._register(previous, frame)
+        if self.p.deskew and not rel.valid:
+            rel = self._best_guess(previous, frame, rel)
         if self.p.deskew and rel.quality >= RETRY_PSR and _moved(frame.velocity, _velocity(rel)):
             # The prediction was off (start, acceleration): de-skew both scans with this motion.
-            velocity = _velocity(rel)
-            previous = self._draw(replace(previous, velocity=velocity))
-            frame = self._draw(replace(frame, velocity=velocity))
-            self.previous = frame
-            rel = self._register(previous, frame)
+            rel = self._redraw_and_register(previous, frame, _velocity(rel))
         if rel.valid:
             self.velocity = _velocity(rel)
         return rel
+
+    def _redraw_and_register(self, previous: _Frame, frame: _Frame, velocity) -> RelativePose:
+        previous = self._draw(replace(previous, velocity=velocity))
+        self.previous = self._draw(replace(frame, velocity=velocity))
+        return self._register(previous, self.previous)
+
+    def _best_guess(self, previous: _Frame, frame: _Frame, rel: RelativePose) -> RelativePose:
+        """A weak pair may be too distorted to register: try de-skewing at a few forward speeds.
+
+        Without a prediction (the first pair, or after a loss) fast driving smears both maps; the
+        speed whose de-skew gives the clearest correlation is kept if it beats the original pair.
+        """
+        best = rel
+        for speed in SPEED_GUESSES:
+            trial = self._redraw_and_register(previous, frame, (speed, 0.0, 0.0))
+            if trial.quality > best.quality:
+                best = trial
+        if best is rel:
+            self.previous = self._draw(replace(frame, velocity=frame.velocity))
+        return best
 
     def _register(self, prev: _Frame, cur: _Frame) -> RelativePose:
         rot = self.rotation.estimate(prev.signature, cur.signature)
