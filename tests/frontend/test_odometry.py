@@ -69,3 +69,18 @@ def test_antenna_direction():
         antenna_direction(PanoramicRadar(NAVTECH, SceneBuilder().build("e"), None, 0).azimuths)
         == -1
     )  # type: ignore[arg-type]
+
+
+def test_fast_start_is_recovered_by_the_speed_guesses(natural_scene):
+    """At 14 m/s and one revolution per second the first pair has no prediction to de-skew with."""
+    traj = simulate_motion(
+        [MotionSegment(6, 14.0, 0.05)],
+        6,
+        MotionParams(smoothing_s=0),
+        np.random.default_rng(0),
+        (10.0, 5.0, 0.3),
+    )
+    (first, (dx, dy, dyaw)), *_ = run(natural_scene, traj, 3)
+    assert first.dy == pytest.approx(dy, abs=0.3)
+    assert first.dx == pytest.approx(dx, abs=0.3)
+    assert first.dyaw == pytest.approx(dyaw, abs=0.01)
