@@ -71,16 +71,18 @@ def test_antenna_direction():
     )  # type: ignore[arg-type]
 
 
-def test_fast_start_is_recovered_by_the_speed_guesses(natural_scene):
-    """At 14 m/s and one revolution per second the first pair has no prediction to de-skew with."""
+def test_fast_driving_is_recovered_by_the_speed_guesses(natural_scene):
+    """At 15 m/s and one revolution per second, a pair without a usable prediction is smeared."""
+    start = (10.0, 5.0, 0.3)
     traj = simulate_motion(
-        [MotionSegment(6, 14.0, 0.05)],
+        [MotionSegment(6, 15.0, 0.05)],
         6,
         MotionParams(smoothing_s=0),
         np.random.default_rng(0),
-        (10.0, 5.0, 0.3),
+        start,
     )
-    (first, (dx, dy, dyaw)), *_ = run(natural_scene, traj, 3)
-    assert first.dy == pytest.approx(dy, abs=0.3)
-    assert first.dx == pytest.approx(dx, abs=0.3)
-    assert first.dyaw == pytest.approx(dyaw, abs=0.01)
+    results = run(natural_scene, traj, 3)
+    for rel, (dx, dy, dyaw) in results:
+        assert rel.dx == pytest.approx(dx, abs=0.3)
+        assert rel.dy == pytest.approx(dy, abs=0.3)
+        assert rel.dyaw == pytest.approx(dyaw, abs=0.01)
