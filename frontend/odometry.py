@@ -157,33 +157,40 @@ class RadarOdometry:
         if previous is None:
             return None
         rel = self._register(previous, frame)
-        if self.p.deskew and not rel.valid:
-            rel = self._best_guess(previous, frame, rel)
-        if self.p.deskew and rel.quality >= RETRY_PSR and _moved(frame.velocity, _velocity(rel)):
+        if self.p.deskew and not rel.valid and not (previous.empty or frame.empty):
+            rel, self.previous = self._best_guess(previous, frame, rel)
+        if (
+            self.p.deskew
+            and rel.quality >= RETRY_PSR
+            and _moved(self.previous.velocity, _velocity(rel))
+        ):
             # The prediction was off (start, acceleration): de-skew both scans with this motion.
-            rel = self._redraw_and_register(previous, frame, _velocity(rel))
+            rel, self.previous = self._redraw_and_register(previous, frame, _velocity(rel))
         if rel.valid:
             self.velocity = _velocity(rel)
         return rel
 
-    def _redraw_and_register(self, previous: _Frame, frame: _Frame, velocity) -> RelativePose:
+    def _redraw_and_register(
+        self, previous: _Frame, frame: _Frame, velocity
+    ) -> tuple[RelativePose, _Frame]:
+        """The pair registered again with both scans de-skewed at `velocity`, and the new frame."""
         previous = self._draw(replace(previous, velocity=velocity))
-        self.previous = self._draw(replace(frame, velocity=velocity))
-        return self._register(previous, self.previous)
+        current = self._draw(replace(frame, velocity=velocity))
+        return self._register(previous, current), current
 
-    def _best_guess(self, previous: _Frame, frame: _Frame, rel: RelativePose) -> RelativePose:
+    def _best_guess(
+        self, previous: _Frame, frame: _Frame, rel: RelativePose
+    ) -> tuple[RelativePose, _Frame]:
         """A weak pair may be too distorted to register: try de-skewing at a few forward speeds.
 
         Without a prediction (the first pair, or after a loss) fast driving smears both maps; the
         speed whose de-skew gives the clearest correlation is kept if it beats the original pair.
         """
-        best = rel
+        best = (rel, frame)
         for speed in SPEED_GUESSES:
             trial = self._redraw_and_register(previous, frame, (speed, 0.0, 0.0))
-            if trial.quality > best.quality:
+            if trial[0].quality > best[0].quality:
                 best = trial
-        if best is rel:
-            self.previous = self._draw(replace(frame, velocity=frame.velocity))
         return best
 
     def _register(self, prev: _Frame, cur: _Frame) -> RelativePose:
