@@ -18,13 +18,14 @@ from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache
 from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid, radial_taper
 from frontend.translation import TranslationCorrelator, rotate_polar
-from radarslam.types import PolarScan, RelativePose, Window
+from radarslam.types import PolarScan, PowerEncoding, RelativePose, Window
 
 ROTATION_MAP_PIXELS = 512
 STILL = (0.0, 0.0, 0.0)
 RETRY_PSR = 3.0  # a pair this clear is trusted enough to re-run de-skew with its own motion
 SPEED_GUESSES = (5.0, 10.0, 15.0, 20.0)  # m/s forward, tried when a pair cannot be registered
 NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
+TYPICAL_RANGE = 50.0  # m, where a yaw-rate error is weighed against the map cell
 
 
 @dataclass(frozen=True)
@@ -38,11 +39,12 @@ class OdometryParams:
     n_theta: int = 360
     window: Window = Window.HANN  # range FFT window for beat-signal scans
     deskew: bool = True  # move every ray to the scan time using the previous motion estimate
+    translation_binning: int = 1  # correlate translation on a map binned by this factor per side
 
     @property
     def n_pixels(self) -> int:
-        """Even, FFT-friendly, and a multiple of the rotation binning."""
-        b = self.rotation_binning
+        """Even, FFT-friendly, and a multiple of both binnings."""
+        b = int(np.lcm(self.rotation_binning, self.translation_binning))
         return b * sfft.next_fast_len(
             -(-int(np.ceil(2 * self.max_range / self.cell_size)) // b), real=True
         )
@@ -50,7 +52,7 @@ class OdometryParams:
     @property
     def rotation_binning(self) -> int:
         """Pixels averaged per side for the rotation map: about 512 pixels across is enough."""
-        return max(1, int(np.ceil(2 * self.max_range / self.cell_size)) // ROTATION_MAP_PIXELS)
+        return max(1, round(np.ceil(2 * self.max_range / self.cell_size) / ROTATION_MAP_PIXELS))
 
 
 @dataclass
@@ -72,11 +74,26 @@ def _velocity(rel: RelativePose) -> tuple[float, float, float]:
     return (rel.dx / dt, rel.dy / dt, rel.dyaw / dt)
 
 
-def _moved(used: tuple[float, float, float], found: tuple[float, float, float]) -> bool:
-    """True if the de-skew velocity was wrong enough to matter (0.5 m/s or 0.05 rad/s)."""
-    return bool(
-        np.hypot(used[0] - found[0], used[1] - found[1]) > 0.5 or abs(used[2] - found[2]) > 0.05
-    )
+def _moved(used, found, revolution: float, cell: float) -> bool:
+    """True if de-skewing with `used` instead of `found` moves returns by more than a map cell.
+
+    Over half a revolution a velocity error dv displaces points by dv T / 2, and a yaw-rate error
+    dw by dw T / 2 times their range (taken at a typical 50 m).
+    """
+    dv = float(np.hypot(used[0] - found[0], used[1] - found[1]))
+    dw = abs(used[2] - found[2])
+    return max(dv, dw * TYPICAL_RANGE) * revolution / 2 > cell
+
+
+def bin_image(image: np.ndarray, b: int) -> np.ndarray:
+    """Mean over b x b pixel blocks (the size is a multiple of b)."""
+    if b == 1:
+        return image
+    total = np.zeros_like(image[::b, ::b])
+    for i in range(b):
+        for j in range(b):
+            total += image[i::b, j::b]  # strided adds: much faster than mean over axes
+    return total * np.float32(1.0 / (b * b))
 
 
 def antenna_direction(azimuths: np.ndarray) -> int:
@@ -104,7 +121,10 @@ class RadarOdometry:
         self.rotation = RotationEstimator(
             self.p.method, self.p.n_pixels // self.binning, SignatureGrid(n_theta=self.p.n_theta)
         )
-        self.translation = TranslationCorrelator(radial_taper(self.p.n_pixels), self.p.cell_size)
+        tb = self.p.translation_binning
+        self.translation = TranslationCorrelator(
+            radial_taper(self.p.n_pixels // tb), self.p.cell_size * tb
+        )
         self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
         self.previous: _Frame | None = None
         self.velocity = STILL
@@ -122,17 +142,30 @@ class RadarOdometry:
 
     def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float]:
         """Polar intensity (dB above the noise floor, near range masked) and its bin size."""
-        if scan.beat is not None:
-            assert scan.fmcw is not None
-            power, dr = beat_to_power(scan.beat, scan.fmcw, self.p.max_range, self.p.window)
-            db = 10.0 * np.log10(np.maximum(power, 1e-6))
+        if scan.power is not None and scan.encoding is PowerEncoding.DB_U8:
+            level, dr = self._u8_intensity(scan), scan.range_resolution
         else:
-            db, dr = scan.power_db(), scan.range_resolution
-        floor = np.median(db[:, ::NOISE_FLOOR_STRIDE]) + self.p.floor_db
-        level = np.clip(db - floor, 0.0, None).astype(np.float32)
-        ranges = scan.range_offset + dr * np.arange(db.shape[1])
+            if scan.beat is not None:
+                assert scan.fmcw is not None
+                power, dr = beat_to_power(scan.beat, scan.fmcw, self.p.max_range, self.p.window)
+                db = 10.0 * np.log10(np.maximum(power, 1e-6))
+            else:
+                db, dr = scan.power_db(), scan.range_resolution
+            floor = np.median(db[:, ::NOISE_FLOOR_STRIDE]) + self.p.floor_db
+            level = np.clip(db - floor, 0.0, None).astype(np.float32)
+        ranges = scan.range_offset + dr * np.arange(level.shape[1])
         level[:, ranges < self.p.min_range] = 0.0
         return level, dr
+
+    def _u8_intensity(self, scan: PolarScan) -> np.ndarray:
+        """The same intensity for 8-bit log scans through a 256-entry table (the hot path)."""
+        assert scan.power is not None
+        counts = np.bincount(scan.power[:, ::NOISE_FLOOR_STRIDE].ravel(), minlength=256)
+        median_code = int(np.searchsorted(np.cumsum(counts), (counts.sum() + 1) / 2))
+        lo, hi = scan.db_range
+        db = lo + np.arange(256, dtype=np.float32) * np.float32((hi - lo) / 255.0)
+        table = np.clip(db - (db[median_code] + self.p.floor_db), 0.0, None).astype(np.float32)
+        return table[scan.power]
 
     def _frame(self, scan: PolarScan) -> _Frame:
         polar, dr = self.intensity(scan)
@@ -144,10 +177,8 @@ class RadarOdometry:
     def _draw(self, frame: _Frame) -> _Frame:
         """Map, translation spectrum and rotation signature of a frame at its velocity."""
         image = self._map(frame)
-        b, n = self.binning, self.p.n_pixels // self.binning
-        coarse = image.reshape(n, b, n, b).mean(axis=(1, 3)) if b > 1 else image
-        frame.image_hat = self.translation.spectrum(image)
-        frame.signature = self.rotation.signature(coarse)
+        frame.image_hat = self.translation.spectrum(bin_image(image, self.p.translation_binning))
+        frame.signature = self.rotation.signature(bin_image(image, self.binning))
         frame.empty = not np.any(image)
         return frame
 
@@ -157,13 +188,13 @@ class RadarOdometry:
         if previous is None:
             return None
         rel = self._register(previous, frame)
-        if self.p.deskew and not rel.valid and not (previous.empty or frame.empty):
+        lost = self.velocity == STILL and not (previous.empty or frame.empty)
+        if self.p.deskew and not rel.valid and lost:
+            # No prediction yet (start, or never a valid pair): guess the speed to de-skew with.
             rel, self.previous = self._best_guess(previous, frame, rel)
-        if (
-            self.p.deskew
-            and rel.quality >= RETRY_PSR
-            and _moved(self.previous.velocity, _velocity(rel))
-        ):
+        revolution = float(frame.ray_times[-1] - frame.ray_times[0])
+        moved = _moved(self.previous.velocity, _velocity(rel), revolution, self.p.cell_size)
+        if self.p.deskew and rel.quality >= RETRY_PSR and moved:
             # The prediction was off (start, acceleration): de-skew both scans with this motion.
             rel, self.previous = self._redraw_and_register(previous, frame, _velocity(rel))
         if rel.valid:
@@ -198,7 +229,8 @@ class RadarOdometry:
         yaw = rot.angle
         if prev.velocity == STILL and cur.velocity == STILL:
             yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
-        trans = self.translation.estimate(prev.image_hat, self._map(cur, yaw))
+        derotated = bin_image(self._map(cur, yaw), self.p.translation_binning)
+        trans = self.translation.estimate(prev.image_hat, derotated)
         quality = min(rot.psr, trans.psr)
         valid = bool(
             not (prev.empty or cur.empty) and np.isfinite(quality) and quality >= self.p.min_psr

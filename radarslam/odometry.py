@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frontend.odometry import OdometryParams, RadarOdometry
+from frontend.odometry import ROTATION_MAP_PIXELS, OdometryParams, RadarOdometry
 from frontend.postprocess import Mode, OnlinePostprocessor, postprocess
 from frontend.rotation import RotationMethod
 from radarslam.datasets import open_dataset
@@ -31,7 +31,15 @@ def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> 
     """Map size from the sensor: at most ~1000 pixels across, no finer than the range bins."""
     max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
     cell = max(scan.range_resolution, 2 * max_range / (MAX_MAP_PIXELS - 1))
-    return OdometryParams(method=method, cell_size=cell, max_range=max_range, deskew=deskew)
+    # Maps much larger than the ~512 pixels the correlations need are binned 2x2 for translation.
+    binning = 2 if 2 * max_range / cell > 1.5 * ROTATION_MAP_PIXELS else 1
+    return OdometryParams(
+        method=method,
+        cell_size=cell,
+        max_range=max_range,
+        deskew=deskew,
+        translation_binning=binning,
+    )
 
 
 def _n_bins(scan: PolarScan) -> int:
