@@ -36,12 +36,13 @@ def run_demo(out: Path, progress: Progress | None = None) -> list[str]:
     run_odometry(bag, out / "odometry.tum", RotationMethod.RADON, Mode.OFFLINE, progress)
     report = format_evaluation(evaluate(out / "odometry.tum", bag))
     (out / "evaluation.txt").write_text(report + "\n")
-    written = ", ".join(str(p) for p in (bag, out / "info.txt", figure, out / "odometry.tum"))
+    outputs = (bag, out / "info.txt", figure, out / "odometry.tum", out / "evaluation.txt")
+    written = ", ".join(str(p) for p in outputs)
     return [
         summary,
         "",
         "radar odometry against ground truth:",
         report,
         "",
-        f"wrote {written}, evaluation.txt",
+        f"wrote {written}",
     ]
