@@ -15,9 +15,9 @@ import numpy as np
 from scipy import fft as sfft
 
 from frontend.fmcw import beat_to_power
-from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache
+from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache, rotate_polar
 from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid, radial_taper
-from frontend.translation import TranslationCorrelator, rotate_polar
+from frontend.translation import TranslationCorrelator
 from radarslam.types import PolarScan, PowerEncoding, RelativePose, Window
 
 ROTATION_MAP_PIXELS = 512

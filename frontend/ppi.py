@@ -89,15 +89,30 @@ def geometry_key(
     )
 
 
-def _azimuth_weights(azimuths: np.ndarray, angles: np.ndarray):
-    """Neighbouring rays (by real azimuth, with wrap-around) and the weight of the second one."""
+def _sorted_ray_position(azimuths: np.ndarray, angles: np.ndarray):
+    """Fractional position of each angle among the rays sorted by real azimuth (with wrap-around).
+
+    Returns the sort order, the position (ray order[k] sits at k; -1 is the last ray seen across
+    the wrap) and the spacing of the two rays around each angle.
+    """
     order = np.argsort(azimuths)
     az = azimuths[order]
     az_ext = np.concatenate([[az[-1] - 2 * np.pi], az, [az[0] + 2 * np.pi]])
-    idx_ext = np.concatenate([[order[-1]], order, [order[0]]])
+    # Fold angles outside the covered span, whatever range (-pi..pi, 0..2 pi) the azimuths use.
+    outside = (angles < az_ext[0]) | (angles > az_ext[-1])
+    angles = np.where(outside, az[0] + np.mod(angles - az[0], 2 * np.pi), angles)
     j = np.clip(np.searchsorted(az_ext, angles), 1, len(az_ext) - 1)
-    w = (angles - az_ext[j - 1]) / (az_ext[j] - az_ext[j - 1])
-    return idx_ext[j - 1], idx_ext[j], np.clip(w, 0.0, 1.0)
+    spacing = az_ext[j] - az_ext[j - 1]
+    w = np.clip((angles - az_ext[j - 1]) / spacing, 0.0, 1.0)
+    return order, (j - 2) + w, spacing
+
+
+def _azimuth_weights(azimuths: np.ndarray, angles: np.ndarray):
+    """Neighbouring rays (by real azimuth, with wrap-around) and the weight of the second one."""
+    order, pos, _ = _sorted_ray_position(azimuths, angles)
+    lo = np.floor(pos).astype(np.int64)
+    n = len(order)
+    return order[lo % n], order[(lo + 1) % n], pos - lo
 
 
 class PpiCache:
@@ -136,8 +151,8 @@ class DeskewingResampler:
         x, y = grid.xy()
         inside = np.hypot(x, y).ravel() <= max_range
         self.pixels = np.flatnonzero(inside)
-        self.x, self.y = x.ravel()[inside], y.ravel()[inside]
-        self.x, self.y = self.x.astype(np.float32), self.y.astype(np.float32)
+        self.x = x.ravel()[inside].astype(np.float32)
+        self.y = y.ravel()[inside].astype(np.float32)
         self.r0 = np.hypot(self.x, self.y)
         self.a0 = np.arctan2(self.y, self.x)
         self._key: bytes | None = None
@@ -147,12 +162,8 @@ class DeskewingResampler:
         key = np.asarray(azimuths, dtype=float).tobytes()
         if key == self._key:
             return
-        self.order = np.argsort(azimuths)
-        az = azimuths[self.order]
-        az_ext = np.concatenate([[az[-1] - 2 * np.pi], az, [az[0] + 2 * np.pi]])
-        j = np.clip(np.searchsorted(az_ext, self.a0), 1, len(az_ext) - 1)
-        self.spacing = (az_ext[j] - az_ext[j - 1]).astype(np.float32)
-        self.pos0 = ((j - 1) + (self.a0 - az_ext[j - 1]) / self.spacing - 1.0).astype(np.float32)
+        self.order, pos, spacing = _sorted_ray_position(azimuths, self.a0)
+        self.pos0, self.spacing = pos.astype(np.float32), spacing.astype(np.float32)
         self._key = key
 
     def __call__(
@@ -196,14 +207,6 @@ class DeskewingResampler:
 
 def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndarray:
     """Polar data as if every ray had been taken at azimuth + phi (blend of neighbour rays)."""
-    order = np.argsort(azimuths)
-    az = np.unwrap(azimuths[order])
-    source = np.mod(azimuths[order] - phi - az[0], 2 * np.pi) + az[0]
-    ext_az = np.concatenate([az, [az[0] + 2 * np.pi]])
-    pos = np.interp(source, ext_az, np.arange(len(az) + 1))
-    lo = np.floor(pos).astype(int)
-    w = (pos - lo).astype(np.float32)[:, None]
-    rows = order[lo % len(az)], order[(lo + 1) % len(az)]
-    out = np.empty_like(polar, dtype=np.float32)
-    out[order] = (1 - w) * polar[rows[0]] + w * polar[rows[1]]
-    return out
+    rows0, rows1, w = _azimuth_weights(azimuths, np.angle(np.exp(1j * (azimuths - phi))))
+    w = w.astype(np.float32)[:, None]
+    return ((1 - w) * polar[rows0] + w * polar[rows1]).astype(np.float32)

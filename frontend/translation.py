@@ -13,9 +13,6 @@ import numpy as np
 from scipy import fft as sfft
 
 from frontend.correlation import find_peak, normalised_cross_power
-from frontend.ppi import rotate_polar
-
-__all__ = ["TranslationCorrelator", "TranslationEstimate", "rotate_polar"]
 
 
 @dataclass(frozen=True)

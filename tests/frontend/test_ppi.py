@@ -23,6 +23,17 @@ def test_point_maps_to_x_forward_y_left(azimuth):
     assert y[row, col] == pytest.approx(r * np.sin(a), abs=0.6)
 
 
+def test_azimuths_given_on_zero_to_two_pi():
+    """A target at -100 deg, with azimuths numbered 0..2 pi rather than -pi..pi."""
+    az = np.arange(360) * 2 * np.pi / 360
+    polar, _, _ = polar_with_point(az, 100, 0.5, np.deg2rad(-100.0), 30.0)
+    grid = CartesianGrid(0.5, 161)
+    image = PolarToCartesian(az, 100, 0.5, grid)(polar)
+    row, col = np.unravel_index(np.argmax(image), image.shape)
+    x, y = grid.xy()
+    assert np.rad2deg(np.arctan2(y[row, col], x[row, col])) == pytest.approx(-100.0, abs=1.0)
+
+
 def test_uses_each_rays_real_azimuth():
     """Rays bunched unevenly: a target in the ray at 100 deg must appear at 100 deg, not at index
     spacing."""

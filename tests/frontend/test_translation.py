@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
+from frontend.ppi import rotate_polar
 from frontend.rotation import radial_taper
-from frontend.translation import TranslationCorrelator, rotate_polar
+from frontend.translation import TranslationCorrelator
 from tests.frontend.synthetic import GRID, render, seen_from, world_points
 
 
