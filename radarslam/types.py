@@ -196,6 +196,39 @@ class RelativePose:
     valid: bool = True
 
 
+@dataclass
+class LandmarkObservations:
+    """Trees seen in one scan, in the robot frame at scan time `t`.
+
+    `bearing` (rad, counter-clockwise from x) and `range` (m) have shape [n]; `covariance` is
+    [n, 2, 2] over (bearing, range).
+    """
+
+    t: float
+    bearing: np.ndarray
+    range: np.ndarray
+    covariance: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.bearing)
+
+    def xy(self) -> np.ndarray:
+        """Observed tree centres [n, 2] in the robot frame."""
+        r, b = self.range, self.bearing
+        return np.column_stack([r * np.cos(b), r * np.sin(b)])
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """A pose of the vehicle in the world frame with its 3x3 covariance over (x, y, yaw)."""
+
+    t: float
+    x: float
+    y: float
+    yaw: float
+    covariance: np.ndarray
+
+
 Record = (
     PolarScan | PhaserSweep | GyroSample | OdometerSample | GnssFix | GroundTruthPose | SceneTruth
 )
