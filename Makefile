@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/sim.py
 	$(BIN)/python benchmarks/frontend.py
 	$(BIN)/python benchmarks/odometry.py
+	$(BIN)/python benchmarks/landmarks.py
 
 clean:
 	rm -rf $(VENV) demo-output

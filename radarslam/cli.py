@@ -143,6 +143,29 @@ def odometry(
 
 
 @app.command()
+def landmarks(
+    path: Annotated[Path, typer.Argument(help="any supported dataset with radar scans")],
+    out: Annotated[Path, typer.Option("--out", help="CSV of trees per scan, robot frame")],
+    json: Annotated[bool, typer.Option("--json", help="print the scores as JSON")] = False,
+    force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
+) -> None:
+    """Tree landmarks per scan; with ground truth, also a map-frame tree list and its scores."""
+    from radarslam.datasets import open_dataset
+    from radarslam.landmarks import format_scores, map_path, run_landmarks, scores_json
+    from radarslam.simulation import check_output
+
+    check_output(out, force)
+    open_dataset(path)
+    with progress_bar("landmarks") as update:
+        result = run_landmarks(path, out, update)
+    observed = sum(len(o) for o in result.observations)
+    typer.echo(f"wrote {out}: {observed} tree observations in {result.scans} scans")
+    if result.per_scan is not None:
+        typer.echo(f"wrote {map_path(out)}: {len(result.map_xy)} mapped trees")
+        typer.echo(scores_json(result) if json else format_scores(result))
+
+
+@app.command()
 def evaluate(
     est: Annotated[Path, typer.Argument(help="estimated trajectory (TUM)")],
     gt: Annotated[Path, typer.Option("--gt", help="ground truth: a dataset or a TUM file")],

@@ -15,6 +15,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from radarslam.errors import DatasetError
 from radarslam.types import (
     FixStatus,
     FmcwParams,
@@ -302,9 +303,40 @@ def polar_from_message(m: Any) -> PolarScan:
     raise ValueError(f"unknown PolarScan encoding '{m.encoding}'")
 
 
-def phaser_from_message(m: Any) -> PhaserSweep:
+REAL_DTYPES = ("float64", "float32")
+COMPLEX_DTYPES = ("complex128", "complex64")
+
+
+def _radar_data_problem(m: Any, real: np.ndarray, imag: np.ndarray) -> str | None:
+    rows, cols = int(m.rows), int(m.cols)
+    known = REAL_DTYPES + COMPLEX_DTYPES
+    if m.dtype not in known:
+        return f"unknown dtype '{m.dtype}' (expected one of {', '.join(known)})"
+    if rows * cols == 0 or real.size != rows * cols or imag.size != rows * cols:
+        return (
+            f"rows x cols = {rows} x {cols} = {rows * cols} values, but data_real has "
+            f"{real.size} and data_imag {imag.size}"
+        )
+    if not (np.all(np.isfinite(real)) and np.all(np.isfinite(imag))):
+        return "the sweep holds NaN or infinite values"
+    return None
+
+
+def phaser_from_message(m: Any, index: int | None = None) -> PhaserSweep:
+    """A RadarData message as a sweep; a bad message raises DatasetError naming its `index`.
+
+    `dtype` is the numpy name of the sender's matrix; real dtypes may leave data_imag empty.
+    """
+    real = np.asarray(m.data_real, dtype=np.float64)
+    imag = np.asarray(m.data_imag, dtype=np.float64)
+    if m.dtype in REAL_DTYPES and imag.size == 0:
+        imag = np.zeros_like(real)
+    problem = _radar_data_problem(m, real, imag)
+    if problem is not None:
+        where = "RadarData message" if index is None else f"RadarData message {index}"
+        raise DatasetError(f"{where}: {problem}")
     shape = (int(m.rows), int(m.cols))
-    data = np.array(m.data_real).reshape(shape) + 1j * np.array(m.data_imag).reshape(shape)
+    data = real.reshape(shape) + 1j * imag.reshape(shape)
     steering = np.linspace(*PHASER_STEER_RANGE_DEG, shape[0])
     return PhaserSweep(
         from_stamp(m.header.stamp),

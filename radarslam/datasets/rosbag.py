@@ -83,10 +83,11 @@ class BagDataset(DatasetReader):
         reader = self._open()
         try:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            counts: dict[str, int] = {}
             for conn, _, raw in reader.messages(connections=conns):
-                record = self._convert(
-                    conn.topic, conn.msgtype, reader.deserialize(raw, conn.msgtype)
-                )
+                index = counts[conn.topic] = counts.get(conn.topic, -1) + 1
+                msg = reader.deserialize(raw, conn.msgtype)
+                record = self._convert(conn.topic, conn.msgtype, msg, index)
                 if record is not None:
                     yield record
         except DatasetError:
@@ -96,11 +97,11 @@ class BagDataset(DatasetReader):
         finally:
             reader.close()
 
-    def _convert(self, topic: str, msgtype: str, msg: Any) -> Record | None:
+    def _convert(self, topic: str, msgtype: str, msg: Any, index: int) -> Record | None:
         if msgtype == M.POLAR_SCAN:
             return _checked(M.polar_from_message(msg))
         if msgtype == M.RADAR_DATA:
-            return M.phaser_from_message(msg)
+            return M.phaser_from_message(msg, index)
         if msgtype == M.IMU:
             return M.gyro_from_message(msg)
         if msgtype == M.ODOMETRY:

@@ -1,0 +1,174 @@
+"""Compact returns in a polar scan: CFAR-confirmed local maxima, refined and measured.
+
+CA-CFAR along range marks cells above the local background; the local maxima among them are
+candidates. Each candidate's position is refined to a fraction of a cell by a parabola through
+its neighbours, and its extent is measured where the return falls WIDTH_LEVEL_DB below its peak:
+along its ray, along its range bin, and as the connected blob in the plane (a wall seen
+obliquely is a slanted ridge, short along both polar axes but long in the plane).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.ndimage import label, maximum_filter
+
+from frontend.cfar import ca_cfar
+from radarslam.types import PolarScan, PowerEncoding, wrap_angle
+
+WIDTH_LEVEL_DB = 6.0
+SATURATION_MARGIN_DB = 0.5  # within this of the ceiling a return counts as clipped
+EXTENT_REACH = 12  # cells followed along each polar axis when measuring a return's width
+BLOB_REACH_BEAMS = 4.0  # the blob is followed this many beam widths across the line of sight
+BLOB_REACH_DEPTHS = 3.0  # ... and this many point-target depths along it
+
+
+@dataclass(frozen=True)
+class PeakParams:
+    """Lengths in metres, angles in radians."""
+
+    beamwidth: float  # azimuth -3 dB beam width
+    point_depth: float  # -6 dB depth along range of a point target's return
+    min_range: float
+    max_range: float
+    guard: float = 1.5  # CFAR guard length on each side of the cell under test
+    reference: float = 4.0  # CFAR reference length on each side
+    bias_db: float = 12.0
+    min_snr_db: float = 15.0  # above the scan's noise floor (the median of each range column)
+    separation: float = 0.6  # along range between two local maxima on one ray
+    max_bearing: float = np.pi  # field of view: |azimuth| at most this
+
+
+@dataclass
+class PolarImage:
+    """The scan's dB power in the columns around the range window."""
+
+    db: np.ndarray  # [ray, column]
+    ranges: np.ndarray  # range of each column
+    cell: float  # range bin size
+    spacing: float  # mean azimuth step between rays
+    ceiling_db: float = np.inf  # 8-bit scans clip here: a return at the ceiling may be far stronger
+
+
+@dataclass
+class Peaks:
+    """Candidate point targets: refined polar position, ray time, peak dB and extent."""
+
+    range: np.ndarray
+    azimuth: np.ndarray
+    time: np.ndarray
+    db: np.ndarray
+    saturated: np.ndarray  # the peak reached the image's ceiling
+    azimuth_width: np.ndarray  # rad
+    range_width: np.ndarray  # m
+    ray: np.ndarray  # peak cell in the PolarImage
+    col: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.range)
+
+    def xy(self) -> np.ndarray:
+        return np.column_stack(
+            [self.range * np.cos(self.azimuth), self.range * np.sin(self.azimuth)]
+        )
+
+    def select(self, keep: np.ndarray) -> Peaks:
+        return Peaks(**{f.name: getattr(self, f.name)[keep] for f in fields(self)})
+
+
+def polar_image(scan: PolarScan, p: PeakParams) -> PolarImage:
+    ranges = scan.ranges()
+    margin = p.guard + p.reference
+    cols = np.flatnonzero((ranges >= p.min_range - margin) & (ranges <= p.max_range + margin))
+    spacing = float(np.median(np.abs(np.diff(np.unwrap(scan.azimuths)))))
+    ceiling = scan.db_range[1] if scan.encoding is PowerEncoding.DB_U8 else np.inf
+    db = scan.power_db()[:, cols]
+    return PolarImage(db, ranges[cols], scan.range_resolution, spacing, ceiling)
+
+
+def detect_peaks(scan: PolarScan, image: PolarImage, p: PeakParams) -> Peaks:
+    """Local maxima that pass CA-CFAR along range, inside [min_range, max_range]."""
+    db, cell = image.db, image.cell
+    n_ref = max(1, round(p.reference / cell))
+    hits = ca_cfar(db, round(p.guard / cell), n_ref, p.bias_db, axis=1, edges="pad")
+    window = (
+        2 * max(1, round(p.beamwidth / image.spacing)) + 1,
+        2 * max(1, round(p.separation / cell)) + 1,
+    )
+    hits &= db >= maximum_filter(db, size=window, mode=("wrap", "nearest"))
+    hits &= db >= np.median(db, axis=0) + p.min_snr_db
+    hits &= ((image.ranges >= p.min_range) & (image.ranges <= p.max_range))[None, :]
+    hits[:, [0, -1]] = False  # the parabola needs both range neighbours
+    hits &= (np.abs(scan.azimuths) <= p.max_bearing)[:, None]
+    ray, col = np.nonzero(hits)
+    return _refined(scan, image, ray, col)
+
+
+def _refined(scan: PolarScan, image: PolarImage, ray: np.ndarray, col: np.ndarray) -> Peaks:
+    db = image.db
+    before, after = (ray - 1) % db.shape[0], (ray + 1) % db.shape[0]
+    peak = db[ray, col]
+    d_bin = parabola_vertex(db[ray, col - 1], peak, db[ray, col + 1])
+    d_ray = parabola_vertex(db[before, col], peak, db[after, col])
+    return Peaks(
+        range=image.ranges[col] + d_bin * image.cell,
+        azimuth=azimuth_between(scan.azimuths, ray, d_ray),
+        time=scan.ray_times[ray],
+        db=peak,
+        saturated=peak >= image.ceiling_db - SATURATION_MARGIN_DB,
+        azimuth_width=_run_length(db, ray, col, axis=0) * image.spacing,
+        range_width=_run_length(db, ray, col, axis=1) * image.cell,
+        ray=ray,
+        col=col,
+    )
+
+
+def parabola_vertex(left: np.ndarray, centre: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Offset of the vertex of the parabola through three equally spaced samples, in cells."""
+    curvature = left - 2 * centre + right
+    peaked = curvature < 0
+    offset = 0.5 * (left - right) / np.where(peaked, curvature, -1.0)
+    return np.clip(np.where(peaked, offset, 0.0), -0.5, 0.5)
+
+
+def azimuth_between(azimuths: np.ndarray, ray: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Azimuth a fraction of a ray away from `ray`, using the real (uneven) ray azimuths."""
+    step = np.where(offset >= 0, 1, -1)
+    neighbour = azimuths[(ray + step) % len(azimuths)]
+    delta = np.angle(np.exp(1j * (neighbour - azimuths[ray])))
+    return np.asarray(wrap_angle(azimuths[ray] + np.abs(offset) * delta), dtype=float)
+
+
+def _run_length(db: np.ndarray, ray: np.ndarray, col: np.ndarray, axis: int) -> np.ndarray:
+    """Cells in the contiguous run through each peak that stays within WIDTH_LEVEL_DB of it."""
+    steps = np.arange(1, EXTENT_REACH + 1)
+    level = (db[ray, col] - WIDTH_LEVEL_DB)[:, None]
+    total = np.ones(len(ray))
+    for sign in (-1, 1):
+        if axis == 0:
+            profile = db[(ray[:, None] + sign * steps) % db.shape[0], col[:, None]]
+        else:
+            profile = db[ray[:, None], np.clip(col[:, None] + sign * steps, 0, db.shape[1] - 1)]
+        total += np.cumprod(profile >= level, axis=1).sum(axis=1)
+    return total
+
+
+def blob_length(
+    image: PolarImage, peaks: Peaks, p: PeakParams, level_db: float = WIDTH_LEVEL_DB
+) -> np.ndarray:
+    """Length (4 std along the major axis, m) of the connected -6 dB region of each peak."""
+    half_rays = int(np.ceil(BLOB_REACH_BEAMS * p.beamwidth / image.spacing))
+    half_bins = int(np.ceil(BLOB_REACH_DEPTHS * p.point_depth / image.cell))
+    d_ray, d_bin = np.arange(-half_rays, half_rays + 1), np.arange(-half_bins, half_bins + 1)
+    lengths = np.zeros(len(peaks))
+    for k, (ray, col) in enumerate(zip(peaks.ray, peaks.col, strict=True)):
+        bins = np.clip(col + d_bin, 0, image.db.shape[1] - 1)
+        patch = image.db[((ray + d_ray) % image.db.shape[0])[:, None], bins[None, :]]
+        labels, _ = label(patch >= image.db[ray, col] - level_db)
+        a, b = np.nonzero(labels == labels[half_rays, half_bins])
+        if len(a) > 1:
+            along = (bins[b] - col) * image.cell
+            across = d_ray[a] * image.spacing * peaks.range[k]
+            lengths[k] = 4.0 * np.sqrt(max(np.linalg.eigvalsh(np.cov(along, across))[-1], 0.0))
+    return lengths

@@ -1,0 +1,327 @@
+"""`radarslam landmarks`: trees seen in each panoramic scan, scored against the true trees."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from frontend.landmarks import (
+    LandmarkParams,
+    cluster_labels,
+    extract_landmarks,
+    phaser_landmarks,
+)
+from frontend.peaks import PeakParams
+from frontend.phaser import LeverArm, fuse_sweeps
+from radarslam.datasets import open_dataset
+from radarslam.errors import DatasetError
+from radarslam.landmark_eval import DetectionScore, ScoreAccumulator, visible_landmarks
+from radarslam.simulation import Progress
+from radarslam.trajectory import Trajectory2D, interpolate
+from radarslam.types import (
+    GroundTruthPose,
+    GyroSample,
+    LandmarkObservations,
+    OdometerSample,
+    PhaserSweep,
+    PolarScan,
+    SceneTruth,
+)
+
+# Azimuth beam widths of the supported panoramic radars, told apart by their rays per turn.
+K2PI_BEAMWIDTH = math.radians(3.0)
+NAVTECH_BEAMWIDTH = math.radians(1.8)
+MAP_MIN_SIGHTINGS = 3
+MAP_MIN_RATE = 0.3
+MAP_CLUSTER_RADIUS = 0.7  # m
+
+
+PHASER_LEVER_ARM: LeverArm = (0.3, 0.0, 0.0)  # PTU in the vehicle frame, as the simulator mounts it
+# The 8-element receive array's beam is ~14 degrees at boresight and widens when steered.
+PHASER_BEAMWIDTH = math.radians(20.0)
+PHASER_PARAMS = LandmarkParams(
+    PeakParams(
+        PHASER_BEAMWIDTH,
+        0.9,
+        min_range=1.0,
+        max_range=6.0,
+        guard=0.6,
+        reference=2.0,
+        max_bearing=math.radians(120.0),  # beyond, only the weak edge of a steered beam looks
+        min_snr_db=6.0,
+    ),
+    range_sigma=0.03,
+    bearing_sigma_beams=0.05,
+    max_blob_sizes=1.6,
+)
+
+
+def landmark_params_for(scan: PolarScan) -> LandmarkParams:
+    """Settings for the radar that took `scan`.
+
+    The sigmas are about 1.5 times the errors measured on simulated orchards
+    (benchmarks/landmarks.py), where a trunk is a point scatterer.
+    """
+    if len(scan.azimuths) <= 360:  # K2Pi: 0.75 m range resolution, zero-padded twice
+        peaks = PeakParams(K2PI_BEAMWIDTH, point_depth=2.0, min_range=2.0, max_range=25.0)
+        return LandmarkParams(peaks, range_sigma=0.04, bearing_sigma_beams=0.08)
+    peaks = PeakParams(NAVTECH_BEAMWIDTH, point_depth=0.5, min_range=2.0, max_range=25.0)
+    return LandmarkParams(peaks, range_sigma=0.04, bearing_sigma_beams=0.15)
+
+
+class VelocityTracker:
+    """Body velocity (vx, vy, yaw rate) from the latest wheel speed and gyro rate."""
+
+    def __init__(self) -> None:
+        self.speed = 0.0
+        self.yaw_rate = 0.0
+
+    def update(self, record: object) -> None:
+        if isinstance(record, OdometerSample):
+            self.speed = record.speed
+        elif isinstance(record, GyroSample):
+            self.yaw_rate = record.yaw_rate
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        return (self.speed, 0.0, self.yaw_rate)
+
+
+class LandmarkExtractor:
+    """Turns a time-ordered record stream into tree observations: one per panoramic scan, or
+    one per phased-array stop (all sweeps sharing a robot pose id)."""
+
+    def __init__(self) -> None:
+        self.velocity = VelocityTracker()
+        self.params: LandmarkParams | None = None
+        self.sweeps: list[PhaserSweep] = []
+        self.last_t = -math.inf
+        self.count = 0
+
+    def push(self, record: object) -> LandmarkObservations | None:
+        self.velocity.update(record)
+        if isinstance(record, PolarScan):
+            self._check_order(record.t)
+            self.params = self.params or landmark_params_for(record)
+            return extract_landmarks(record, self.params, self.velocity.velocity)
+        if isinstance(record, PhaserSweep):
+            done = None
+            if self.sweeps and record.robot_pose_id != self.sweeps[-1].robot_pose_id:
+                done = self.flush()
+            self.sweeps.append(record)
+            return done
+        return None
+
+    def flush(self) -> LandmarkObservations | None:
+        """Observations of the phased-array stop still being collected, if any."""
+        if not self.sweeps:
+            return None
+        fused = fuse_sweeps(self.sweeps)
+        self.sweeps = []
+        self._check_order(fused.t)
+        self.params = PHASER_PARAMS
+        return phaser_landmarks(fused, PHASER_PARAMS, PHASER_LEVER_ARM)
+
+    def _check_order(self, t: float) -> None:
+        self.count += 1
+        if t <= self.last_t:
+            raise DatasetError(f"scan {self.count} at t={t:.6f} s is not after the previous one")
+        self.last_t = t
+
+
+@dataclass
+class LandmarkResult:
+    observations: list[LandmarkObservations] = field(default_factory=list)
+    params: LandmarkParams | None = None
+    truth: SceneTruth | None = None
+    ground_truth: Trajectory2D | None = None
+    per_scan: DetectionScore | None = None
+    map_score: DetectionScore | None = None
+    map_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    map_sightings: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+
+    @property
+    def scans(self) -> int:
+        return len(self.observations)
+
+
+def extract_all(
+    records: Iterable[object], total: int, progress: Progress | None = None
+) -> LandmarkResult:
+    """Observations of every scan, plus the truth records needed to score them."""
+    extractor = LandmarkExtractor()
+    result = LandmarkResult()
+    gt: list[GroundTruthPose] = []
+    radar = 0
+    for record in records:
+        if isinstance(record, GroundTruthPose):
+            gt.append(record)
+        elif isinstance(record, SceneTruth):
+            result.truth = record
+        _append(result, extractor.push(record))
+        if progress and isinstance(record, PolarScan | PhaserSweep):
+            radar += 1
+            progress(radar, total)
+    _append(result, extractor.flush())
+    result.params = extractor.params
+    if gt:
+        g = np.array([[r.t, r.x, r.y, r.yaw] for r in gt])
+        result.ground_truth = Trajectory2D(g[:, 0], g[:, 1], g[:, 2], g[:, 3])
+    return result
+
+
+def _append(result: LandmarkResult, obs: LandmarkObservations | None) -> None:
+    if obs is not None:
+        result.observations.append(obs)
+
+
+def world_positions(obs: LandmarkObservations, pose: np.ndarray) -> np.ndarray:
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    xy = obs.xy()
+    return np.column_stack(
+        [pose[0] + c * xy[:, 0] - s * xy[:, 1], pose[1] + s * xy[:, 0] + c * xy[:, 1]]
+    )
+
+
+def score(result: LandmarkResult) -> None:
+    """Per-scan and map scores against the true trees, using ground-truth poses."""
+    assert result.truth is not None and result.ground_truth is not None
+    assert result.params is not None
+    params = result.params
+    truth, gt = result.truth, result.ground_truth
+    at_scans = interpolate(gt, np.array([o.t for o in result.observations]))
+    poses = np.column_stack([at_scans.x, at_scans.y, at_scans.yaw])
+    per_scan, seen = ScoreAccumulator(), np.zeros(len(truth.landmark_xy), int)
+    view = (params.peaks.min_range, params.peaks.max_range, params.peaks.max_bearing)
+    world = []
+    for obs, pose in zip(result.observations, poses, strict=True):
+        xy = world_positions(obs, pose)
+        near = np.flatnonzero(
+            np.hypot(*(truth.landmark_xy - pose[:2]).T) <= params.peaks.max_range + 2
+        )
+        visible = visible_landmarks(truth, pose, *view)
+        per_scan.add(xy, truth.landmark_xy[near], np.flatnonzero(np.isin(near, visible)))
+        seen[visible] += 1
+        world.append(xy)
+    result.per_scan = per_scan.score()
+    # A phased-array stop sees a tree once or twice; a panoramic radar sees it many times.
+    min_sightings = 1 if params is PHASER_PARAMS else MAP_MIN_SIGHTINGS
+    result.map_xy, result.map_sightings = aggregate_map(
+        np.concatenate(world), poses, view, min_sightings
+    )
+    mapped = ScoreAccumulator()
+    mapped.add(result.map_xy, truth.landmark_xy, np.flatnonzero(seen >= min_sightings))
+    result.map_score = mapped.score()
+
+
+def aggregate_map(
+    world_xy: np.ndarray,
+    poses: np.ndarray,
+    view: tuple[float, float, float],
+    min_sightings: int = MAP_MIN_SIGHTINGS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Map trees: clusters of world-frame sightings, with their mean position and count.
+
+    A tree is kept when it was seen at least `min_sightings` times and in at least
+    MAP_MIN_RATE of the scans taken from `poses` [n, 3] that had it in `view` (min range, max
+    range, max |bearing|); canopy and clutter show up only now and then.
+    """
+    if len(world_xy) == 0:
+        return np.zeros((0, 2)), np.zeros(0, int)
+    k, labels = cluster_labels(world_xy, MAP_CLUSTER_RADIUS)
+    count = np.bincount(labels, minlength=k)
+    sums = np.column_stack([np.bincount(labels, world_xy[:, i], k) for i in (0, 1)])
+    centre = sums / count[:, None]
+    rel = centre[:, None, :] - poses[None, :, :2]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    bearing = np.abs(np.angle(np.exp(1j * (np.arctan2(rel[..., 1], rel[..., 0]) - poses[:, 2]))))
+    in_view = ((dist >= view[0]) & (dist <= view[1]) & (bearing <= view[2])).sum(axis=1)
+    keep = (count >= min_sightings) & (count >= MAP_MIN_RATE * in_view)
+    return centre[keep], count[keep]
+
+
+def run_landmarks(path: Path, out: Path, progress: Progress | None = None) -> LandmarkResult:
+    reader = open_dataset(path)
+    summary = reader.summary()
+    kinds = ("PolarScan", "RadarData")
+    total = sum(s.count for s in summary.streams if any(k in s.kind for k in kinds))
+    if total == 0:
+        names = ", ".join(s.name for s in summary.streams) or "nothing"
+        raise DatasetError(f"{path}: holds no radar scans (it has {names})")
+    result = extract_all(reader.records(), total, progress)
+    write_observations(out, result.observations)
+    if result.truth is not None and result.ground_truth is not None and result.observations:
+        score(result)
+        write_map(map_path(out), result)
+    return result
+
+
+def map_path(out: Path) -> Path:
+    return out.with_name(out.stem + "_map.csv")
+
+
+def write_observations(out: Path, observations: list[LandmarkObservations]) -> None:
+    """Robot-frame trees per scan; written to a temporary name, then renamed."""
+    tmp = out.with_name(out.name + ".partial")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scan", "t", "bearing", "range", "x", "y", "sigma_bearing", "sigma_range"])
+        for k, obs in enumerate(observations):
+            xy = obs.xy()
+            for i in range(len(obs)):
+                sb, sr = np.sqrt(np.diag(obs.covariance[i]))
+                w.writerow(
+                    [
+                        k,
+                        f"{obs.t:.6f}",
+                        f"{obs.bearing[i]:.6f}",
+                        f"{obs.range[i]:.4f}",
+                        f"{xy[i, 0]:.4f}",
+                        f"{xy[i, 1]:.4f}",
+                        f"{sb:.6f}",
+                        f"{sr:.4f}",
+                    ]
+                )
+    tmp.replace(out)
+
+
+def write_map(out: Path, result: LandmarkResult) -> None:
+    tmp = out.with_name(out.name + ".partial")
+    with tmp.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["x", "y", "sightings"])
+        for (x, y), n in zip(result.map_xy, result.map_sightings, strict=True):
+            w.writerow([f"{x:.4f}", f"{y:.4f}", int(n)])
+    tmp.replace(out)
+
+
+def format_scores(result: LandmarkResult) -> str:
+    lines = [f"{result.scans} scans, {sum(len(o) for o in result.observations)} tree observations"]
+    for name, s in (("per scan", result.per_scan), ("map", result.map_score)):
+        if s is not None:
+            lines.append(
+                f"{name:9s} precision {s.precision:6.1%}  recall {s.recall:6.1%}  "
+                f"RMSE {s.rmse_m:.3f} m  ({s.true_positives}/{s.detections} detections, "
+                f"{s.visible_found}/{s.visible} visible trees)"
+            )
+    if result.per_scan is not None and result.scans:
+        false = result.per_scan.detections - result.per_scan.true_positives
+        lines.append(f"false alarms per scan: {false / result.scans:.2f}")
+    return "\n".join(lines)
+
+
+def scores_json(result: LandmarkResult) -> str:
+    return json.dumps(
+        {
+            "scans": result.scans,
+            "per_scan": result.per_scan.as_dict() if result.per_scan else None,
+            "map": result.map_score.as_dict() if result.map_score else None,
+        },
+        indent=2,
+    )

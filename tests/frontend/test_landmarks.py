@@ -1,0 +1,121 @@
+"""Tree landmarks from panoramic scans: peaks, shape tests, motion correction, phased array."""
+
+import numpy as np
+import pytest
+
+from frontend.landmarks import (
+    LandmarkParams,
+    dominant,
+    extract_landmarks,
+    motion_corrected,
+    trees_from_points,
+)
+from frontend.peaks import PeakParams, azimuth_between, parabola_vertex
+from radarslam.landmarks import landmark_params_for
+from sim.radar import K2PI, NAVTECH, PanoramicRadar
+from sim.scenes import Kind, SceneBuilder
+from tests.conftest import straight
+
+TREES = [(8.0, 3.0), (-6.0, 7.5), (12.0, -9.0), (-15.0, -4.0)]
+
+
+def scene_with_wall():
+    b = SceneBuilder()
+    for x, y in TREES:
+        b.landmark(x, y, 0.0, 1.0, Kind.TRUNK)
+    b.wall((5.0, 15.0), (20.0, 15.0), 2.0)  # 15 m long, seen obliquely
+    b.box((-10.0, 14.0), (4.5, 1.8), 0.3, 3.0, Kind.CAR)
+    return b.build("trees and a wall")
+
+
+def matched(observed_xy: np.ndarray, truth: list[tuple[float, float]], tol: float = 0.3):
+    d = np.hypot(*(observed_xy[:, None, :] - np.array(truth)[None]).transpose(2, 0, 1))
+    return d.min(axis=0) < tol, d.min(axis=1)
+
+
+def scan_of(params, seed=2):
+    return PanoramicRadar(params, scene_with_wall(), straight(0.0, 3.0), seed=seed).scan(0)
+
+
+@pytest.mark.parametrize("params", [K2PI, NAVTECH], ids=["k2pi", "navtech"])
+def test_every_tree_is_found_at_its_position(params):
+    scan = scan_of(params)
+    obs = extract_landmarks(scan, landmark_params_for(scan))
+    found, _ = matched(obs.xy(), TREES)
+    assert found.all()
+    d = np.hypot(*(obs.xy()[:, None, :] - np.array(TREES)[None]).transpose(2, 0, 1))
+    assert np.max(d.min(axis=0)) < 0.1
+    assert obs.covariance.shape == (len(obs), 2, 2)
+
+
+def test_k2pi_walls_cars_and_noise_do_not_become_trees():
+    """(A Navtech-like radar resolves an oblique wall into point-like returns: not tested.)"""
+    scan = scan_of(K2PI)
+    obs = extract_landmarks(scan, landmark_params_for(scan))
+    assert len(obs) == len(TREES)
+
+
+def test_motion_during_the_scan_is_corrected():
+    """At 8 m/s a K2Pi revolution spans 8 m; corrected trees land where they are at scan time."""
+    speed = 8.0
+    radar = PanoramicRadar(K2PI, scene_with_wall(), straight(speed, 4.0), seed=3)
+    scan = radar.scan(0)
+    params = landmark_params_for(scan)
+    x_at_scan = speed * scan.t
+    truth = [(x - x_at_scan, y) for x, y in TREES]
+    raw = extract_landmarks(scan, params)
+    corrected = extract_landmarks(scan, params, velocity=(speed, 0.0, 0.0))
+    _, raw_error = matched(raw.xy(), truth, tol=5.0)
+    found, error = matched(corrected.xy(), truth)
+    assert found.all() and np.max(error) < 0.2
+    assert np.max(raw_error) > 1.0
+
+
+def test_motion_correction_is_the_constant_velocity_arc():
+    """A point fixed in the world, seen at t + dt, maps to where it is in the frame at t."""
+    v, omega, dt = 3.0, 0.4, np.array([-0.3, 0.2, 0.45])
+    world = np.array([5.0, -2.0])
+    seen = []
+    for d in dt:  # exact arc pose of the sensor at t + d, relative to t
+        yaw = omega * d
+        pos = np.array([np.sin(yaw), 1 - np.cos(yaw)]) * v / omega
+        c, s = np.cos(yaw), np.sin(yaw)
+        seen.append(np.array([[c, s], [-s, c]]) @ (world - pos))
+    back = motion_corrected(np.array(seen), dt, (v, 0.0, omega))
+    assert np.abs(back - world).max() < 2e-3
+
+
+def test_parabola_vertex_recovers_sub_cell_offsets():
+    true = np.array([-0.3, 0.0, 0.2, 0.45])
+    left, centre, right = (-((k - true) ** 2) for k in (-1.0, 0.0, 1.0))
+    assert np.allclose(parabola_vertex(left, centre, right), true)
+    flat = parabola_vertex(np.ones(1), np.ones(1), np.ones(1))
+    assert flat[0] == 0.0
+
+
+def test_azimuth_between_uses_the_real_ray_azimuths():
+    azimuths = np.array([0.0, 0.1, 0.3, -0.2])  # uneven, wrapping
+    got = azimuth_between(azimuths, np.array([1, 1, 3]), np.array([0.5, -0.5, 0.5]))
+    assert np.allclose(got, [0.2, 0.05, -0.1])
+
+
+def test_dominance_drops_canopy_beside_a_stronger_trunk_but_keeps_neighbour_trees():
+    params = landmark_params_for_k2pi()
+    xy = np.array([[10.0, 0.0], [10.8, 0.4], [12.0, 0.0], [10.1, 0.1]])
+    db = np.array([50.0, 40.0, 48.0, 50.0])  # canopy 10 dB down; a tie on a saturated plateau
+    assert dominant(xy, db, params.dominance).tolist() == [True, False, True, False]
+
+
+def test_point_clusters_become_trees_at_their_weighted_centre():
+    params = landmark_params_for_k2pi()
+    rng = np.random.default_rng(0)
+    tree = np.array([4.0, 2.0])
+    blob = tree + rng.normal(0, 0.1, (30, 2))
+    wall = np.column_stack([np.linspace(-5, 5, 60), np.full(60, -4.0)])
+    obs = trees_from_points(1.0, np.vstack([blob, wall]), np.ones(90), params)
+    assert len(obs) == 1
+    assert np.hypot(*(obs.xy()[0] - tree)) < 0.05
+
+
+def landmark_params_for_k2pi() -> LandmarkParams:
+    return LandmarkParams(PeakParams(np.radians(3.0), 2.0, 2.0, 25.0), range_sigma=0.04)

@@ -1,0 +1,117 @@
+"""`radarslam landmarks` on simulated bags, and the scoring against true trees."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from radarslam.config import RadarKind, RadarOptions, SimulationConfig
+from radarslam.landmark_eval import ScoreAccumulator, match_to_truth, visible_landmarks
+from radarslam.simulation import simulate
+from radarslam.types import SceneTruth
+from sim.scenarios import ScenarioName
+from tests.radarslam.test_cli import assert_one_line_error, run
+
+
+def bag(tmp_path_factory, radar: RadarKind, duration: float):
+    out = tmp_path_factory.mktemp(f"lm_{radar.value}") / "bag"
+    cfg = SimulationConfig(
+        scenario=ScenarioName.ORCHARD, seed=4, duration=duration, radar=RadarOptions(kind=radar)
+    )
+    simulate(cfg, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def k2pi_bag(tmp_path_factory):
+    return bag(tmp_path_factory, RadarKind.K2PI, 12.0)
+
+
+@pytest.fixture(scope="module")
+def phaser_bag(tmp_path_factory):
+    return bag(tmp_path_factory, RadarKind.PHASER, 60.0)
+
+
+def read_csv(path):
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_k2pi_orchard_trees_are_scored_against_the_truth(k2pi_bag, tmp_path, capsys):
+    out = tmp_path / "trees.csv"
+    code, stdout, _ = run(capsys, "landmarks", k2pi_bag, "--out", out, "--json")
+    assert code == 0
+    rows = read_csv(out)
+    assert {int(r["scan"]) for r in rows} == set(range(12))
+    r, b = np.array([[float(r["range"]), float(r["bearing"])] for r in rows]).T
+    x = np.array([float(r["x"]) for r in rows])
+    assert np.allclose(x, r * np.cos(b), atol=1e-3)
+    scores = json.loads(stdout[stdout.index("{") :])
+    assert scores["per_scan"]["precision"] > 0.9
+    assert scores["map"]["precision"] > 0.9 and scores["map"]["recall"] > 0.8
+    assert scores["map"]["rmse_m"] < 0.1
+    mapped = read_csv(tmp_path / "trees_map.csv")
+    assert len(mapped) == scores["map"]["detections"]
+
+
+def test_phaser_stops_become_tree_observations(phaser_bag, tmp_path, capsys):
+    out = tmp_path / "trees.csv"
+    code, stdout, _ = run(capsys, "landmarks", phaser_bag, "--out", out)
+    assert code == 0
+    stops = {r["scan"] for r in read_csv(out)}
+    assert len(stops) >= 2  # one observation set per stop of the vehicle
+    assert "precision" in stdout
+
+
+def test_existing_output_is_kept(k2pi_bag, tmp_path, capsys):
+    out = tmp_path / "trees.csv"
+    out.write_text("mine")
+    code, _, err = run(capsys, "landmarks", k2pi_bag, "--out", out)
+    assert_one_line_error(code, err, "exists")
+    assert out.read_text() == "mine"
+
+
+def test_a_dataset_without_radar_names_what_it_has(tmp_path, capsys, monkeypatch):
+    from radarslam.datasets.base import DatasetSummary, StreamInfo
+    from radarslam.datasets.rosbag import BagDataset
+
+    def summary(self):
+        return DatasetSummary(self.path, "ros2-bag", 1.0, 0.0, [StreamInfo("/imu", "Imu", 5, 5.0)])
+
+    monkeypatch.setattr(BagDataset, "summary", summary)
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "metadata.yaml").write_text("x")
+    monkeypatch.setattr(BagDataset, "detect", classmethod(lambda cls, path: True))
+    code, _, err = run(capsys, "landmarks", tmp_path / "bag", "--out", tmp_path / "t.csv")
+    assert_one_line_error(code, err, "no radar scans", "/imu")
+    assert not (tmp_path / "t.csv").exists()
+
+
+def truth(xy, radius=0.1, walls=()):
+    xy = np.asarray(xy, float)
+    n = len(xy)
+    walls = np.asarray(walls, float).reshape(-1, 4)
+    return SceneTruth(np.arange(n), xy, np.full(n, radius), ["trunk"] * n, walls)
+
+
+def test_visibility_hides_trees_behind_trunks_and_walls_and_outside_the_view():
+    t = truth([(5, 0), (10, 0), (0, 6), (0, -6), (-8, 0)], walls=[(-2, -8, 2, -8)])
+    t.landmark_xy[3] = (0, -9)  # behind the wall
+    pose = np.array([0.0, 0.0, 0.0])
+    assert visible_landmarks(t, pose, 1.0, 20.0).tolist() == [0, 2, 4]
+    assert visible_landmarks(t, pose, 1.0, 20.0, max_bearing=np.radians(120)).tolist() == [0, 2]
+    assert visible_landmarks(t, pose, 6.5, 20.0).tolist() == [4]
+
+
+def test_matching_is_one_to_one_within_tolerance_and_scores_add_up():
+    trees = np.array([[0.0, 0.0], [3.0, 0.0], [6.0, 0.0]])
+    seen = np.array([[0.1, 0.0], [0.2, 0.0], [3.0, 0.5], [9.0, 0.0]])
+    det, true = match_to_truth(seen, trees)
+    assert sorted(zip(det.tolist(), true.tolist(), strict=True)) == [(0, 0), (2, 1)]
+    acc = ScoreAccumulator()
+    acc.add(seen, trees, visible=np.array([0, 1, 2]))
+    s = acc.score()
+    assert (s.detections, s.true_positives, s.visible, s.visible_found) == (4, 2, 3, 2)
+    assert s.precision == 0.5 and s.recall == pytest.approx(2 / 3)
+    assert s.rmse_m == pytest.approx(np.sqrt((0.1**2 + 0.5**2) / 2))
