@@ -112,12 +112,19 @@ def above_sidelobes(peaks: Peaks, p: LandmarkParams) -> np.ndarray:
 
     A clipped return's true strength is unknown, so it outranks every unclipped one.
     """
-    same_range = np.abs(peaks.range[:, None] - peaks.range[None, :]) <= p.peaks.point_depth
-    gap = np.abs(np.angle(np.exp(1j * (peaks.azimuth[:, None] - peaks.azimuth[None, :]))))
-    near = same_range & (gap <= p.sidelobe_beams * p.beamwidth)
-    stronger = peaks.db[None, :] - peaks.db[:, None] >= p.sidelobe_margin_db
-    stronger |= peaks.saturated[None, :] & ~peaks.saturated[:, None]
-    return ~(near & stronger).any(axis=1)
+    keep = np.ones(len(peaks), dtype=bool)
+    if len(peaks) < 2:
+        return keep
+    pairs = cKDTree(peaks.range[:, None]).query_pairs(p.peaks.point_depth, output_type="ndarray")
+    if len(pairs) == 0:
+        return keep
+    a, b = pairs[:, 0], pairs[:, 1]
+    gap = np.abs(np.angle(np.exp(1j * (peaks.azimuth[a] - peaks.azimuth[b]))))
+    a, b = a[gap <= p.sidelobe_beams * p.beamwidth], b[gap <= p.sidelobe_beams * p.beamwidth]
+    diff, sat = peaks.db[a] - peaks.db[b], peaks.saturated
+    keep[b[(diff >= p.sidelobe_margin_db) | (sat[a] & ~sat[b])]] = False
+    keep[a[(-diff >= p.sidelobe_margin_db) | (sat[b] & ~sat[a])]] = False
+    return keep
 
 
 def dominant(xy: np.ndarray, db: np.ndarray, rules: tuple[tuple[float, float], ...]) -> np.ndarray:

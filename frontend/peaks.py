@@ -12,13 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.ndimage import label, maximum_filter
+from scipy.ndimage import label, maximum_filter1d
 
 from frontend.cfar import ca_cfar
 from radarslam.types import PolarScan, PowerEncoding, wrap_angle
 
 WIDTH_LEVEL_DB = 6.0
 SATURATION_MARGIN_DB = 0.5  # within this of the ceiling a return counts as clipped
+FLOOR_RAYS = 64  # rays sampled for the noise floor of each range column
+BLOB_CELLS_PER_DEPTH = 4  # range sampling of the blob, per point-target depth
 EXTENT_REACH = 12  # cells followed along each polar axis when measuring a return's width
 BLOB_REACH_BEAMS = 4.0  # the blob is followed this many beam widths across the line of sight
 BLOB_REACH_DEPTHS = 3.0  # ... and this many point-target depths along it
@@ -83,8 +85,20 @@ def polar_image(scan: PolarScan, p: PeakParams) -> PolarImage:
     cols = np.flatnonzero((ranges >= p.min_range - margin) & (ranges <= p.max_range + margin))
     spacing = float(np.median(np.abs(np.diff(np.unwrap(scan.azimuths)))))
     ceiling = scan.db_range[1] if scan.encoding is PowerEncoding.DB_U8 else np.inf
-    db = scan.power_db()[:, cols]
-    return PolarImage(db, ranges[cols], scan.range_resolution, spacing, ceiling)
+    return PolarImage(
+        _db_columns(scan, cols), ranges[cols], scan.range_resolution, spacing, ceiling
+    )
+
+
+def _db_columns(scan: PolarScan, cols: np.ndarray) -> np.ndarray:
+    """dB power of some range columns only: converting the whole scan costs more than the rest."""
+    assert scan.power is not None
+    power = scan.power[:, cols]
+    if scan.encoding is PowerEncoding.DB_U8:
+        lo, hi = scan.db_range
+        lut = np.linspace(lo, hi, 256, dtype=np.float32)
+        return lut[power]
+    return (10.0 * np.log10(np.maximum(power, 1e-12))).astype(np.float32)
 
 
 def detect_peaks(scan: PolarScan, image: PolarImage, p: PeakParams) -> Peaks:
@@ -92,12 +106,11 @@ def detect_peaks(scan: PolarScan, image: PolarImage, p: PeakParams) -> Peaks:
     db, cell = image.db, image.cell
     n_ref = max(1, round(p.reference / cell))
     hits = ca_cfar(db, round(p.guard / cell), n_ref, p.bias_db, axis=1, edges="pad")
-    window = (
-        2 * max(1, round(p.beamwidth / image.spacing)) + 1,
-        2 * max(1, round(p.separation / cell)) + 1,
+    hits &= db >= _local_max(
+        db, max(1, round(p.beamwidth / image.spacing)), round(p.separation / cell)
     )
-    hits &= db >= maximum_filter(db, size=window, mode=("wrap", "nearest"))
-    hits &= db >= np.median(db, axis=0) + p.min_snr_db
+    floor = np.median(db[:: max(1, len(db) // FLOOR_RAYS)], axis=0)  # a sample of rays will do
+    hits &= db >= floor + p.min_snr_db
     hits &= ((image.ranges >= p.min_range) & (image.ranges <= p.max_range))[None, :]
     hits[:, [0, -1]] = False  # the parabola needs both range neighbours
     hits &= (np.abs(scan.azimuths) <= p.max_bearing)[:, None]
@@ -122,6 +135,16 @@ def _refined(scan: PolarScan, image: PolarImage, ray: np.ndarray, col: np.ndarra
         ray=ray,
         col=col,
     )
+
+
+def _local_max(db: np.ndarray, half_rays: int, half_bins: int) -> np.ndarray:
+    """Maximum over (2 half_rays + 1) x (2 half_bins + 1) cells, wrapping around in azimuth."""
+    along_range = maximum_filter1d(db, 2 * max(1, half_bins) + 1, axis=1, mode="nearest")
+    out = along_range.copy()
+    for shift in range(1, half_rays + 1):
+        np.maximum(out, np.roll(along_range, shift, axis=0), out=out)
+        np.maximum(out, np.roll(along_range, -shift, axis=0), out=out)
+    return out
 
 
 def parabola_vertex(left: np.ndarray, centre: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -158,17 +181,33 @@ def blob_length(
     image: PolarImage, peaks: Peaks, p: PeakParams, level_db: float = WIDTH_LEVEL_DB
 ) -> np.ndarray:
     """Length (4 std along the major axis, m) of the connected -6 dB region of each peak."""
+    step = max(1, int(p.point_depth / image.cell / BLOB_CELLS_PER_DEPTH))
     half_rays = int(np.ceil(BLOB_REACH_BEAMS * p.beamwidth / image.spacing))
-    half_bins = int(np.ceil(BLOB_REACH_DEPTHS * p.point_depth / image.cell))
-    d_ray, d_bin = np.arange(-half_rays, half_rays + 1), np.arange(-half_bins, half_bins + 1)
-    lengths = np.zeros(len(peaks))
-    for k, (ray, col) in enumerate(zip(peaks.ray, peaks.col, strict=True)):
-        bins = np.clip(col + d_bin, 0, image.db.shape[1] - 1)
-        patch = image.db[((ray + d_ray) % image.db.shape[0])[:, None], bins[None, :]]
-        labels, _ = label(patch >= image.db[ray, col] - level_db)
-        a, b = np.nonzero(labels == labels[half_rays, half_bins])
-        if len(a) > 1:
-            along = (bins[b] - col) * image.cell
-            across = d_ray[a] * image.spacing * peaks.range[k]
-            lengths[k] = 4.0 * np.sqrt(max(np.linalg.eigvalsh(np.cov(along, across))[-1], 0.0))
-    return lengths
+    half_bins = int(np.ceil(BLOB_REACH_DEPTHS * p.point_depth / (image.cell * step)))
+    d_ray = np.arange(-half_rays, half_rays + 1)
+    d_bin = step * np.arange(-half_bins, half_bins + 1)
+    rays = (peaks.ray[:, None] + d_ray) % image.db.shape[0]
+    bins = np.clip(peaks.col[:, None] + d_bin, 0, image.db.shape[1] - 1)
+    patches = image.db[rays[:, :, None], bins[:, None, :]]  # [peak, ray, bin]
+    above = patches >= (peaks.db - level_db)[:, None, None]
+    # One labelling for all patches: the structure joins cells within a patch, never across.
+    structure = np.zeros((3, 3, 3), dtype=bool)
+    structure[1] = [[0, 1, 0], [1, 1, 1], [0, 1, 0]]
+    labels, _ = label(above, structure=structure)
+    blob = labels == labels[:, half_rays, half_bins][:, None, None]
+    along = np.broadcast_to(d_bin * image.cell, blob.shape)
+    across = (d_ray * image.spacing)[None, :, None] * peaks.range[:, None, None]
+    return _major_length(blob, along, np.broadcast_to(across, blob.shape))
+
+
+def _major_length(mask: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """4 standard deviations along the major axis of the points (u, v) where mask, per patch."""
+    n = np.maximum(mask.sum(axis=(1, 2)), 1)
+
+    def mean(x: np.ndarray) -> np.ndarray:
+        return np.where(mask, x, 0.0).sum(axis=(1, 2)) / n
+
+    mu, mv = mean(u), mean(v)
+    suu, svv, suv = mean(u * u) - mu**2, mean(v * v) - mv**2, mean(u * v) - mu * mv
+    major = 0.5 * (suu + svv) + np.sqrt(0.25 * (suu - svv) ** 2 + suv**2)
+    return 4.0 * np.sqrt(np.maximum(major, 0.0))
