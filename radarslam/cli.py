@@ -15,8 +15,8 @@ import typer
 
 from frontend.postprocess import Mode
 from frontend.rotation import RotationMethod
-from radarslam.config import RadarKind
-from radarslam.errors import RadarSlamError
+from radarslam.config import GraphMode, RadarKind, Sensor, SlamConfig
+from radarslam.errors import ConfigError, RadarSlamError
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
 
@@ -29,8 +29,11 @@ app = typer.Typer(
 
 
 @contextmanager
-def progress_bar(description: str) -> Iterator:
-    """A rich progress bar on stderr; yields update(done, total)."""
+def progress_bar(description: str, unit: str | None = None) -> Iterator:
+    """A rich progress bar on stderr; yields update(done, total, text="").
+
+    With a `unit`, the bar also shows the rate in units per second and the latest text.
+    """
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -40,15 +43,26 @@ def progress_bar(description: str) -> Iterator:
         TimeRemainingColumn,
     )
 
-    columns = (
+    columns = [
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeRemainingColumn(),
-    )
+    ]
+    if unit:
+        columns += [
+            TextColumn(f"{{task.fields[rate]}} {unit}/s"),
+            TextColumn("{task.fields[text]}"),
+        ]
     with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(description, total=None)
-        yield lambda done, total: bar.update(task, completed=done, total=total)
+        task = bar.add_task(description, total=None, rate="", text="")
+
+        def update(done: int, total: int, text: str = "") -> None:
+            speed = bar.tasks[0].speed
+            rate = f"{speed:.1f}" if speed else "-"
+            bar.update(task, completed=done, total=total, rate=rate, text=text)
+
+        yield update
 
 
 @app.command()
@@ -163,6 +177,43 @@ def landmarks(
     if result.per_scan is not None:
         typer.echo(f"wrote {map_path(out)}: {len(result.map_xy)} mapped trees")
         typer.echo(scores_json(result) if json else format_scores(result))
+
+
+def parse_sensors(text: str) -> list[Sensor]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    known = [s.value for s in Sensor]
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        what = f"unknown sensor '{unknown[0]}'" if unknown else "no sensors given"
+        raise ConfigError(f"--sensors: {what} (known: {', '.join(known)})")
+    return [Sensor(n) for n in dict.fromkeys(names)]
+
+
+@app.command()
+def slam(
+    path: Annotated[Path, typer.Argument(help="any supported dataset with panoramic scans")],
+    out: Annotated[Path, typer.Option("--out", help="folder for the results")],
+    sensors: Annotated[
+        str, typer.Option(help="streams to fuse, comma-separated")
+    ] = "radar,landmarks,gyro,odometer,gnss",
+    mode: GraphMode = GraphMode.ONLINE,
+    force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
+) -> None:
+    """SLAM: radar odometry, trees, gyro, odometer and GNSS in a GTSAM factor graph."""
+    from radarslam.datasets import open_dataset
+    from radarslam.simulation import check_output
+    from radarslam.slam import run_slam
+    from radarslam.slam_report import format_summary
+
+    cfg = SlamConfig(sensors=parse_sensors(sensors), mode=mode)
+    check_output(out, force)
+    open_dataset(path)
+    with progress_bar("slam", unit="scans") as update:
+        outcome = run_slam(path, out, cfg, update, force)
+    typer.echo(format_summary(outcome, cfg, path))
+    typer.echo(f"wrote {out}/")
+    if outcome.partial:
+        raise typer.Exit(130)
 
 
 @app.command()

@@ -46,3 +46,64 @@ class SimulationConfig(BaseModel):
         return (
             self.duration if self.duration is not None else PRESETS[self.scenario].default_duration
         )
+
+
+class Sensor(StrEnum):
+    """Streams that can enter the factor graph."""
+
+    RADAR = "radar"  # radar odometry between consecutive scans
+    LANDMARKS = "landmarks"  # trees seen by the radar
+    GYRO = "gyro"
+    ODOMETER = "odometer"
+    GNSS = "gnss"
+
+
+class GraphMode(StrEnum):
+    ONLINE = "online"  # iSAM2, one update per keyframe
+    BATCH = "batch"  # Levenberg-Marquardt over the whole graph at the end
+
+
+class RobustKernel(StrEnum):
+    NONE = "none"
+    HUBER = "huber"
+    CAUCHY = "cauchy"
+    DCS = "dcs"
+    GEMAN_MCCLURE = "geman_mcclure"
+    TUKEY = "tukey"
+
+
+class AssociationConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    gate_probability: float = Field(default=0.99, gt=0.0, lt=1.0)
+    confirm_sightings: int = Field(default=3, ge=1)
+    confirm_window: int = Field(default=5, ge=1)
+    landmark_sigma: float = Field(default=0.15, gt=0.0, description="m, of a mapped tree")
+
+
+class LoopClosureConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = True
+    place_every: int = Field(default=5, ge=1, description="keyframes between stored places")
+    exclude_recent: int = Field(default=60, ge=1, description="keyframes too recent for a loop")
+    max_descriptor_distance: float = Field(default=0.25, gt=0.0)
+    min_quality: float = Field(default=12.0, ge=0.0, description="PSR of the verification")
+
+
+class SlamConfig(BaseModel):
+    """The back-end: which streams it fuses, how robustly, and how it solves."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sensors: list[Sensor] = list(Sensor)
+    mode: GraphMode = GraphMode.ONLINE
+    odometry_kernel: RobustKernel = RobustKernel.HUBER
+    gnss_kernel: RobustKernel = RobustKernel.CAUCHY
+    landmark_kernel: RobustKernel = RobustKernel.CAUCHY
+    gnss_lever_arm: tuple[float, float] = (0.0, 0.0)  # antenna in the vehicle frame, m
+    gnss_min_sigma: float = Field(default=0.3, gt=0.0, description="m: floor on a fix's sigma")
+    late_buffer_s: float = Field(default=0.3, ge=0.0, description="how late a sample may arrive")
+    anchor_min_spread: float = Field(default=10.0, gt=0.0, description="m of GNSS track to anchor")
+    association: AssociationConfig = AssociationConfig()
+    loop_closure: LoopClosureConfig = LoopClosureConfig()

@@ -114,19 +114,29 @@ def _evo(traj: Trajectory2D):
     return PoseTrajectory3D(poses_se3=poses, timestamps=traj.t)
 
 
+def se2_fit(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Rotation angle and centroids of the planar rigid fit of points p [n, 2] onto q [n, 2].
+
+    Closed-form least squares (Kabsch/Umeyama in 2D): q ~ R(theta) (p - p_mean) + q_mean.
+    """
+    pm, qm = p.mean(axis=0), q.mean(axis=0)
+    h = (p - pm).T @ (q - qm)
+    return math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]), pm, qm
+
+
+def apply_se2(points: np.ndarray, theta: float, pm: np.ndarray, qm: np.ndarray) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return (points - pm) @ np.array([[c, s], [-s, c]]) + qm
+
+
 def align_se2(est: Trajectory2D, gt: Trajectory2D) -> Trajectory2D:
     """The estimate moved by the planar rigid transform that best fits it to the ground truth.
 
-    Closed-form least squares (Kabsch/Umeyama in 2D); unlike evo's 3D alignment it is well defined
-    for a straight drive too.
+    Unlike evo's 3D alignment it is well defined for a straight drive too.
     """
     p = np.column_stack([est.x, est.y])
-    q = np.column_stack([gt.x, gt.y])
-    pm, qm = p.mean(axis=0), q.mean(axis=0)
-    h = (p - pm).T @ (q - qm)
-    theta = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
-    c, s = math.cos(theta), math.sin(theta)
-    moved = (p - pm) @ np.array([[c, s], [-s, c]]) + qm
+    theta, pm, qm = se2_fit(p, np.column_stack([gt.x, gt.y]))
+    moved = apply_se2(p, theta, pm, qm)
     return Trajectory2D(est.t, moved[:, 0], moved[:, 1], np.angle(np.exp(1j * (est.yaw + theta))))
 
 

@@ -104,12 +104,17 @@ class LandmarkExtractor:
         self.last_t = -math.inf
         self.count = 0
 
-    def push(self, record: object) -> LandmarkObservations | None:
+    def push(
+        self, record: object, velocity: tuple[float, float, float] | None = None
+    ) -> LandmarkObservations | None:
+        """`velocity` overrides the one from the wheel speed and gyro (for example when the
+        dataset has neither and the radar odometry supplies it)."""
         self.velocity.update(record)
         if isinstance(record, PolarScan):
             self._check_order(record.t)
             self.params = self.params or landmark_params_for(record)
-            return extract_landmarks(record, self.params, self.velocity.velocity)
+            moving = velocity if velocity is not None else self.velocity.velocity
+            return extract_landmarks(record, self.params, moving)
         if isinstance(record, PhaserSweep):
             done = None
             if self.sweeps and record.robot_pose_id != self.sweeps[-1].robot_pose_id:

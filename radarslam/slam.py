@@ -1,0 +1,327 @@
+"""`radarslam slam`: reader -> radar front-end (odometry, trees) -> factor graph -> outputs.
+
+`SlamRun` wires one dataset's records through the front-ends into `backend.slam.RadarSlam`;
+`run_slam` adds the output folder, the metrics against ground truth and the Ctrl-C handling.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from backend.association import AssociationParams
+from backend.graph import Kernel, Mode
+from backend.slam import BackendParams, GnssPosition, RadarSlam
+from frontend.odometry import RadarOdometry
+from frontend.rotation import RotationMethod
+from radarslam.config import Sensor, SlamConfig
+from radarslam.datasets import open_dataset
+from radarslam.datasets.base import DatasetSummary
+from radarslam.errors import DatasetError
+from radarslam.landmarks import LandmarkExtractor
+from radarslam.odometry import params_for
+from radarslam.simulation import atomic_output
+from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
+from radarslam.trajectory import Trajectory2D
+from radarslam.types import (
+    FixStatus,
+    GnssFix,
+    GroundTruthPose,
+    GyroSample,
+    OdometerSample,
+    PolarScan,
+    PoseEstimate,
+    RelativePose,
+    SceneTruth,
+)
+from sim.geodesy import Datum, geodetic_to_enu
+
+# Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
+STREAM_KINDS = {
+    Sensor.RADAR: ("PolarScan",),
+    Sensor.LANDMARKS: ("PolarScan",),
+    Sensor.GYRO: ("Imu",),
+    Sensor.ODOMETER: ("wheel",),
+    Sensor.GNSS: ("NavSatFix",),
+}
+
+
+def available_sensors(summary: DatasetSummary) -> set[Sensor]:
+    """The graph inputs a dataset can supply."""
+    found = set()
+    for sensor, kinds in STREAM_KINDS.items():
+        for stream in summary.streams:
+            text = f"{stream.name} {stream.kind}"
+            if any(k in text for k in kinds) and "ground_truth" not in stream.name:
+                found.add(sensor)
+    return found
+
+
+def check_sensors(summary: DatasetSummary, wanted: list[Sensor]) -> None:
+    """A clear error for a dataset without radar, or a requested stream it lacks."""
+    have = available_sensors(summary)
+    names = ", ".join(s.name for s in summary.streams) or "no streams"
+    if Sensor.RADAR not in have:
+        raise DatasetError(f"{summary.path}: has no panoramic radar stream (it has {names})")
+    missing = [s.value for s in wanted if s not in have]
+    if missing:
+        raise DatasetError(
+            f"{summary.path}: --sensors asks for {', '.join(missing)}, which it lacks "
+            f"(it has {names})"
+        )
+
+
+def backend_params(cfg: SlamConfig) -> BackendParams:
+    sensors = set(cfg.sensors)
+    return BackendParams(
+        use_radar=Sensor.RADAR in sensors,
+        use_landmarks=Sensor.LANDMARKS in sensors,
+        use_gyro=Sensor.GYRO in sensors,
+        use_odometer=Sensor.ODOMETER in sensors,
+        use_gnss=Sensor.GNSS in sensors,
+        mode=Mode(cfg.mode.value),
+        odometry_kernel=Kernel(cfg.odometry_kernel.value),
+        gnss_kernel=Kernel(cfg.gnss_kernel.value),
+        landmark_kernel=Kernel(cfg.landmark_kernel.value),
+        gnss_lever_arm=cfg.gnss_lever_arm,
+        late_buffer_s=cfg.late_buffer_s,
+        anchor_min_spread=cfg.anchor_min_spread,
+        landmark_sigma=cfg.association.landmark_sigma,
+        association=AssociationParams(
+            gate_probability=cfg.association.gate_probability,
+            confirm_sightings=cfg.association.confirm_sightings,
+            confirm_window=cfg.association.confirm_window,
+        ),
+    )
+
+
+def dataset_datum(summary: DatasetSummary) -> Datum | None:
+    """The ENU origin a simulated bag was written with (None: use the first fix)."""
+    datum = summary.extra.get("config", {}).get("gnss", {}).get("datum")
+    return Datum(**datum) if isinstance(datum, dict) else None
+
+
+@dataclass
+class GnssCounters:
+    no_fix: int = 0
+    invalid: int = 0  # NaN position or covariance
+    converted: int = 0
+
+
+class GnssConverter:
+    """NavSatFix -> local ENU position with a 2x2 covariance; bad fixes are counted, not fused."""
+
+    def __init__(self, datum: Datum | None, min_sigma: float):
+        self.datum = datum
+        self.min_sigma = min_sigma
+        self.counters = GnssCounters()
+
+    def convert(self, fix: GnssFix) -> GnssPosition | None:
+        if fix.status == FixStatus.NO_FIX:
+            self.counters.no_fix += 1
+            return None
+        cov = np.array(fix.covariance, dtype=float).reshape(3, 3)[:2, :2]
+        values = (fix.latitude, fix.longitude, fix.altitude)
+        if not (np.all(np.isfinite(values)) and np.all(np.isfinite(cov))):
+            self.counters.invalid += 1
+            return None
+        if self.datum is None:
+            self.datum = Datum(fix.latitude, fix.longitude, fix.altitude)
+        east, north, _ = (float(v) for v in np.ravel(geodetic_to_enu(*values, self.datum)))
+        floor = self.min_sigma**2 * np.eye(2)
+        self.counters.converted += 1
+        return GnssPosition(fix.t, east, north, np.maximum(cov, 0.0) + floor)
+
+
+@dataclass
+class Truth:
+    """Ground truth gathered from the stream (simulated datasets)."""
+
+    poses: list[GroundTruthPose] = field(default_factory=list)
+    scene: SceneTruth | None = None
+
+    def at(self, t: float) -> np.ndarray | None:
+        """Interpolated (x, y, yaw) at time t, if t lies inside the poses seen so far."""
+        if len(self.poses) < 2 or not self.poses[0].t <= t <= self.poses[-1].t:
+            return None
+        k = _bisect(self.poses, t)
+        a, b = self.poses[k - 1], self.poses[k]
+        w = (t - a.t) / (b.t - a.t) if b.t > a.t else 0.0
+        yaw = a.yaw + w * math.remainder(b.yaw - a.yaw, 2 * math.pi)
+        return np.array([a.x + w * (b.x - a.x), a.y + w * (b.y - a.y), yaw])
+
+
+def _bisect(poses: list[GroundTruthPose], t: float) -> int:
+    lo, hi = 1, len(poses) - 1
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if poses[mid].t < t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+class LiveError:
+    """Running position error of the online output against ground truth (for the progress bar).
+
+    Without GNSS the graph's frame starts at the first pose, so the truth is moved into it.
+    """
+
+    def __init__(self, absolute: bool):
+        self.absolute = absolute
+        self.offset: np.ndarray | None = None
+        self.sum_sq = 0.0
+        self.n = 0
+
+    def add(self, est: PoseEstimate, truth: np.ndarray | None) -> None:
+        if truth is None:
+            return
+        if self.offset is None:
+            self.offset = np.zeros(3) if self.absolute else truth
+        local = _relative(self.offset, truth)
+        self.sum_sq += (est.x - local[0]) ** 2 + (est.y - local[1]) ** 2
+        self.n += 1
+
+    @property
+    def rmse(self) -> float | None:
+        return math.sqrt(self.sum_sq / self.n) if self.n else None
+
+
+def _relative(origin: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    c, s = math.cos(origin[2]), math.sin(origin[2])
+    dx, dy = pose[0] - origin[0], pose[1] - origin[1]
+    return np.array(
+        [c * dx + s * dy, -s * dx + c * dy, math.remainder(pose[2] - origin[2], 2 * math.pi)]
+    )
+
+
+class SlamRun:
+    """One dataset through the front-ends and the back-end, record by record."""
+
+    def __init__(self, cfg: SlamConfig, summary: DatasetSummary):
+        self.cfg = cfg
+        self.sensors = set(cfg.sensors)
+        self.backend = RadarSlam(backend_params(cfg))
+        self.gnss = GnssConverter(dataset_datum(summary), cfg.gnss_min_sigma)
+        self.trees = LandmarkExtractor()
+        self.has_odometer = Sensor.ODOMETER in available_sensors(summary)
+        self.odometry: RadarOdometry | None = None
+        self.last_radar: RelativePose | None = None
+        self.truth = Truth()
+        self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
+        self.scans = 0
+        self.last_scan_t = -math.inf
+
+    def push(self, record: object) -> list[PoseEstimate]:
+        if isinstance(record, GyroSample):
+            self.backend.add_gyro(record)
+        elif isinstance(record, OdometerSample):
+            self.backend.add_odometer(record)
+        elif isinstance(record, GnssFix):
+            position = self.gnss.convert(record)
+            if position is not None:
+                self.backend.add_gnss(position)
+        elif isinstance(record, GroundTruthPose):
+            self.truth.poses.append(record)
+        elif isinstance(record, SceneTruth):
+            self.truth.scene = record
+        elif isinstance(record, PolarScan):
+            return self._scan(record)
+        if not isinstance(record, PolarScan):
+            self.trees.velocity.update(record)
+        return self._track(self.backend.advance())
+
+    def _scan(self, scan: PolarScan) -> list[PoseEstimate]:
+        if scan.t <= self.last_scan_t:
+            raise DatasetError(
+                f"scan {self.scans + 1} at t={scan.t:.6f} s is not after the previous one"
+            )
+        self.last_scan_t = scan.t
+        self.scans += 1
+        self.odometry = self.odometry or RadarOdometry(params_for(scan, RotationMethod.RADON))
+        rel = self.odometry.process(scan)
+        trees = None
+        if Sensor.LANDMARKS in self.sensors:
+            trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
+        self.last_radar = rel if rel is not None and rel.valid else self.last_radar
+        return self._track(self.backend.add_scan(scan.t, rel, trees))
+
+    def _radar_velocity(self) -> tuple[float, float, float]:
+        rel = self.last_radar
+        if rel is None or rel.t1 <= rel.t0:
+            return (0.0, 0.0, 0.0)
+        dt = rel.t1 - rel.t0
+        return (rel.dx / dt, rel.dy / dt, rel.dyaw / dt)
+
+    def finish(self) -> list[PoseEstimate]:
+        return self._track(self.backend.finish())
+
+    def _track(self, estimates: list[PoseEstimate]) -> list[PoseEstimate]:
+        for est in estimates:
+            self.live.add(est, self.truth.at(est.t))
+        return estimates
+
+    def outcome(self, seconds: float, partial: bool) -> SlamOutcome:
+        b = self.backend
+        estimates = list(b.estimates)
+        times, poses = b.smoothed() if estimates else (np.zeros(0), np.zeros((0, 3)))
+        smoothed = Trajectory2D(times, poses[:, 0], poses[:, 1], poses[:, 2])
+        ids, xy, sightings = b.landmark_map()
+        trees = TreeMap(ids, xy, b.landmark_covariances(ids), sightings)
+        counters = counters_dict(b.counters, self.gnss.counters)
+        counters |= {"gyro_late": b.gyro.dropped, "odometer_late": b.odometer.dropped}
+        outcome = SlamOutcome(estimates, smoothed, trees, counters, self.scans, seconds, partial)
+        gt = self._ground_truth()
+        if gt is not None and len(estimates) >= 2:
+            outcome.metrics = slam_metrics(
+                outcome, gt, self.truth.scene, b.associations, b.observed
+            )
+        return outcome
+
+    def _ground_truth(self) -> Trajectory2D | None:
+        if len(self.truth.poses) < 2:
+            return None
+        g = np.array([[p.t, p.x, p.y, p.yaw] for p in self.truth.poses])
+        return Trajectory2D(g[:, 0], g[:, 1], g[:, 2], g[:, 3])
+
+
+Progress = Callable[[int, int, str], None]
+
+
+def run_slam(
+    path: Path,
+    out: Path,
+    cfg: SlamConfig,
+    progress: Progress | None = None,
+    force: bool = False,
+) -> SlamOutcome:
+    """The whole job; a Ctrl-C stops reading and writes what there is, marked partial."""
+    reader = open_dataset(path)
+    summary = reader.summary()
+    check_sensors(summary, cfg.sensors)
+    total = next((s.count for s in summary.streams if "PolarScan" in s.kind), 0)
+    with atomic_output(out, force) as folder:
+        run = SlamRun(cfg, summary)
+        start, partial = time.perf_counter(), False
+        try:
+            for record in reader.records():
+                run.push(record)
+                if progress and isinstance(record, PolarScan):
+                    progress(run.scans, total, _live_text(run))
+            run.finish()
+        except KeyboardInterrupt:
+            partial = True
+        outcome = run.outcome(time.perf_counter() - start, partial)
+        write_outputs(folder, outcome, cfg, path)
+    return outcome
+
+
+def _live_text(run: SlamRun) -> str:
+    rmse = run.live.rmse
+    return "" if rmse is None else f"ATE {rmse:.2f} m"

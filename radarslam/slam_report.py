@@ -1,0 +1,194 @@
+"""What `radarslam slam` writes: trajectory, tree map, resolved config, metrics and a summary."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from backend.association import association_precision, true_tree_of
+from radarslam.config import SlamConfig
+from radarslam.evaluation import apply_se2, evaluate_trajectories, se2_fit
+from radarslam.landmark_eval import match_to_truth
+from radarslam.trajectory import Trajectory2D, interpolate, write_tum
+from radarslam.types import LandmarkObservations, PoseEstimate, SceneTruth
+
+TREE_TOLERANCE = 0.5  # m: an observation placed with the true pose comes from the nearest tree
+
+
+@dataclass
+class TreeMap:
+    ids: np.ndarray
+    xy: np.ndarray  # [m, 2] in the graph's frame
+    covariance: np.ndarray  # [m, 2, 2]
+    sightings: np.ndarray
+
+
+@dataclass
+class SlamOutcome:
+    """Everything a finished (or interrupted) run leaves behind."""
+
+    estimates: list[PoseEstimate]  # online output, one per keyframe
+    smoothed: Trajectory2D  # final graph estimate of every keyframe
+    trees: TreeMap
+    counters: dict[str, int]
+    scans: int
+    seconds: float
+    partial: bool
+    metrics: dict | None = None
+
+
+def trajectory_of(estimates: list[PoseEstimate]) -> Trajectory2D:
+    a = np.array([[e.t, e.x, e.y, e.yaw] for e in estimates]).reshape(-1, 4)
+    return Trajectory2D(a[:, 0], a[:, 1], a[:, 2], a[:, 3])
+
+
+def slam_metrics(
+    outcome: SlamOutcome,
+    gt: Trajectory2D,
+    scene: SceneTruth | None,
+    associations: list[tuple[int, int, int]],
+    observations: dict[int, LandmarkObservations],
+) -> dict:
+    """ATE/RPE/KITTI of the output, map RMSE and association precision against the truth."""
+    est = trajectory_of(outcome.estimates)
+    ev = evaluate_trajectories(est, gt)
+    smoothed = evaluate_trajectories(outcome.smoothed, gt)
+    metrics = {
+        "ate_rmse": ev.ate_rmse_m,
+        "ate_rmse_unaligned": _unaligned_ate(est, gt),
+        "ate_rmse_smoothed": smoothed.ate_rmse_m,
+        "rpe": {
+            "translation_rmse": ev.rpe_translation_rmse_m,
+            "rotation_rmse_deg": ev.rpe_rotation_rmse_deg,
+        },
+        "kitti_t_pct": ev.kitti_translation_pct,
+        "kitti_r_deg_per_100m": ev.kitti_rotation_deg_per_100m,
+        "path_length_m": ev.path_length_m,
+        "map_rmse": None,
+        "map_matched": None,
+        "association_precision": None,
+    }
+    if scene is not None and len(outcome.trees.ids):
+        metrics.update(_map_metrics(outcome, gt, scene))
+        metrics.update(_association_metrics(associations, observations, gt, scene))
+    return metrics
+
+
+def _unaligned_ate(est: Trajectory2D, gt: Trajectory2D) -> float:
+    truth = interpolate(gt, np.clip(est.t, gt.t[0], gt.t[-1]))
+    return float(np.sqrt(np.mean((est.x - truth.x) ** 2 + (est.y - truth.y) ** 2)))
+
+
+def _map_metrics(outcome: SlamOutcome, gt: Trajectory2D, scene: SceneTruth) -> dict:
+    """Tree map RMSE after moving the map with the smoothed trajectory's fit to the truth."""
+    est = outcome.smoothed
+    truth = interpolate(gt, np.clip(est.t, gt.t[0], gt.t[-1]))
+    theta, pm, qm = se2_fit(np.column_stack([est.x, est.y]), np.column_stack([truth.x, truth.y]))
+    trees = apply_se2(outcome.trees.xy, theta, pm, qm)
+    det, true = match_to_truth(trees, scene.landmark_xy)
+    err = np.hypot(*(trees[det] - scene.landmark_xy[true]).T)
+    return {
+        "map_rmse": float(np.sqrt(np.mean(err**2))) if len(err) else None,
+        "map_matched": len(det) / len(trees),
+    }
+
+
+def _association_metrics(
+    associations: list[tuple[int, int, int]],
+    observations: dict[int, LandmarkObservations],
+    gt: Trajectory2D,
+    scene: SceneTruth,
+) -> dict:
+    rows = [(k, i, j) for k, i, j in associations if k in observations]
+    if not rows:
+        return {}
+    times = np.array([observations[k].t for k, _, _ in rows])
+    poses = interpolate(gt, np.clip(times, gt.t[0], gt.t[-1]))
+    xy = np.array([observations[k].xy()[i] for k, i, _ in rows])
+    c, s = np.cos(poses.yaw), np.sin(poses.yaw)
+    world = np.column_stack(
+        [poses.x + c * xy[:, 0] - s * xy[:, 1], poses.y + s * xy[:, 0] + c * xy[:, 1]]
+    )
+    true_ids = true_tree_of(world, scene.landmark_xy, TREE_TOLERANCE)
+    result = association_precision(np.array([j for _, _, j in rows]), true_ids)
+    return {
+        "association_precision": result.precision,
+        "landmark_purity": result.landmark_purity,
+        "split_trees": result.split_trees,
+    }
+
+
+def write_outputs(folder: Path, outcome: SlamOutcome, cfg: SlamConfig, dataset: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    write_tum(folder / "trajectory.tum", trajectory_of(outcome.estimates))
+    if cfg.mode.value == "online":
+        write_tum(folder / "trajectory_smoothed.tum", outcome.smoothed)
+    write_tree_map(folder / "landmarks.csv", outcome.trees)
+    config = {"dataset": str(dataset), "slam": cfg.model_dump(mode="json")}
+    (folder / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
+    if outcome.metrics is not None:
+        (folder / "metrics.json").write_text(json.dumps(outcome.metrics, indent=2))
+    (folder / "summary.txt").write_text(format_summary(outcome, cfg, dataset) + "\n")
+
+
+def write_tree_map(path: Path, trees: TreeMap) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["id", "x", "y", "var_x", "var_y", "cov_xy", "sightings"])
+        for j, (x, y), cov, n in zip(
+            trees.ids, trees.xy, trees.covariance, trees.sightings, strict=True
+        ):
+            w.writerow(
+                [
+                    int(j),
+                    f"{x:.4f}",
+                    f"{y:.4f}",
+                    f"{cov[0, 0]:.6f}",
+                    f"{cov[1, 1]:.6f}",
+                    f"{cov[0, 1]:.6f}",
+                    int(n),
+                ]
+            )
+
+
+def format_summary(outcome: SlamOutcome, cfg: SlamConfig, dataset: Path) -> str:
+    state = "PARTIAL (interrupted): the trajectory ends early" if outcome.partial else "complete"
+    rate = outcome.scans / outcome.seconds if outcome.seconds > 0 else float("nan")
+    lines = [
+        f"radarslam slam: {state}",
+        f"dataset:   {dataset}",
+        f"sensors:   {', '.join(s.value for s in cfg.sensors)}   mode: {cfg.mode.value}",
+        f"scans:     {outcome.scans} in {outcome.seconds:.1f} s ({rate:.1f} scans/s)",
+        f"keyframes: {len(outcome.estimates)}   trees mapped: {len(outcome.trees.ids)}",
+        "counters:  " + ", ".join(f"{k} {v}" for k, v in outcome.counters.items()),
+    ]
+    m = outcome.metrics
+    if m is not None:
+        lines.append(
+            f"ATE RMSE:  {m['ate_rmse']:.3f} m (aligned), {m['ate_rmse_unaligned']:.3f} m "
+            f"(as estimated), {m['ate_rmse_smoothed']:.3f} m (smoothed)"
+        )
+        if m["kitti_t_pct"] is not None:
+            lines.append(
+                f"KITTI:     {m['kitti_t_pct']:.2f} %  {m['kitti_r_deg_per_100m']:.2f} deg/100 m"
+            )
+        if m["map_rmse"] is not None:
+            lines.append(
+                f"tree map:  RMSE {m['map_rmse']:.3f} m, "
+                f"{m['map_matched']:.0%} matched to true trees"
+            )
+        if m["association_precision"] is not None:
+            lines.append(f"tree association precision: {m['association_precision']:.2%}")
+    return "\n".join(lines)
+
+
+def counters_dict(*parts: object) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for part in parts:
+        out.update({k: int(v) for k, v in asdict(part).items()})  # type: ignore[call-overload]
+    return out

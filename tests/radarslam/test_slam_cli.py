@@ -1,0 +1,109 @@
+"""`radarslam slam` end to end on a short simulated orchard, and its bad-input handling."""
+
+import json
+
+import numpy as np
+import pytest
+
+from radarslam.config import SimulationConfig
+from radarslam.simulation import simulate
+from radarslam.trajectory import read_tum
+from sim.scenarios import ScenarioName
+from tests.radarslam.test_cli import assert_one_line_error, run
+from tests.radarslam.test_navtech_readers import oxford_folder
+
+METRIC_KEYS = {"ate_rmse", "rpe", "kitti_t_pct", "kitti_r_deg_per_100m", "map_rmse"}
+
+
+@pytest.fixture(scope="module")
+def orchard_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp("slam") / "bag"
+    simulate(SimulationConfig(scenario=ScenarioName.ORCHARD, seed=5, duration=25.0), out)
+    return out
+
+
+def test_all_sensors_write_every_output_with_metrics(orchard_bag, tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, _ = run(capsys, "slam", orchard_bag, "--out", out)
+    assert code == 0, stdout
+    assert {p.name for p in out.iterdir()} >= {
+        "trajectory.tum", "landmarks.csv", "config.yaml", "metrics.json", "summary.txt",
+    }  # fmt: skip
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == 25  # one pose per radar scan
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert METRIC_KEYS | {"association_precision"} <= set(metrics)
+    assert metrics["ate_rmse"] < 0.5
+    assert metrics["association_precision"] > 0.95
+    assert metrics["map_rmse"] < 0.2
+    assert "complete" in (out / "summary.txt").read_text()
+
+
+def test_radar_only_and_batch_mode(orchard_bag, tmp_path, capsys):
+    out = tmp_path / "radar"
+    argv = ["--sensors", "radar", "--mode", "batch"]
+    code, _, _ = run(capsys, "slam", orchard_bag, "--out", out, *argv)
+    assert code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ate_rmse"] < 1.5
+    assert metrics["map_rmse"] is None  # no trees without the landmarks stream
+    assert not (out / "trajectory_smoothed.tum").exists()
+
+
+def test_gnss_multipath_jumps_do_not_pull_the_trajectory(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    cfg = SimulationConfig(scenario=ScenarioName.ORCHARD, seed=6, duration=25.0,
+                           faults="gnss_multipath@8-14")  # fmt: skip
+    simulate(cfg, bag)
+    out = tmp_path / "run"
+    code, _, _ = run(capsys, "slam", bag, "--out", out, "--sensors", "radar,gyro,odometer,gnss")
+    assert code == 0
+    assert json.loads((out / "metrics.json").read_text())["ate_rmse"] < 0.6
+
+
+def test_interrupted_run_leaves_a_partial_trajectory(orchard_bag, tmp_path, capsys, monkeypatch):
+    import radarslam.slam as slam
+
+    real_push = slam.SlamRun.push
+
+    def push(self, record):
+        if self.scans >= 10:
+            raise KeyboardInterrupt
+        return real_push(self, record)
+
+    monkeypatch.setattr(slam.SlamRun, "push", push)
+    out = tmp_path / "run"
+    code, _, _ = run(capsys, "slam", orchard_bag, "--out", out)
+    assert code == 130
+    assert 5 <= len(read_tum(out / "trajectory.tum")) <= 10
+    assert "PARTIAL" in (out / "summary.txt").read_text()
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragments"),
+    [
+        (["--sensors", "radar,lidar"], ["lidar", "gnss"]),
+        (["--sensors", ""], ["no sensors"]),
+        (["--mode", "fast"], ["fast"]),
+    ],
+)
+def test_bad_options(orchard_bag, tmp_path, capsys, argv, fragments):
+    code, _, err = run(capsys, "slam", orchard_bag, "--out", tmp_path / "x", *argv)
+    assert_one_line_error(code, err, *fragments)
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_stream_the_dataset_lacks(tmp_path, capsys):
+    folder = oxford_folder(tmp_path / "oxford", n=3)
+    code, _, err = run(capsys, "slam", folder, "--out", tmp_path / "x", "--sensors", "radar,gnss")
+    assert_one_line_error(code, err, "gnss")
+    assert not (tmp_path / "x").exists()
+
+
+def test_radar_only_dataset_runs_without_ground_truth_metrics(tmp_path, capsys):
+    folder = oxford_folder(tmp_path / "oxford", n=4)
+    out = tmp_path / "x"
+    code, _, _ = run(capsys, "slam", folder, "--out", out, "--sensors", "radar")
+    assert code == 0
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == 4 and np.all(np.isfinite(traj.x))
