@@ -35,12 +35,23 @@ GYRO_BIAS_SIGMA = 1e-3  # rad/s: the graph estimates no bias, so its yaw factors
 ODOMETER_SCALE_SIGMA = 0.02  # relative distance error (scale error and mild slip)
 STILL_DISTANCE = 0.05  # m between keyframes below which the vehicle counts as standing
 STILL_SIGMA = 0.02  # m: how still "standing" is
-WEAK_MOTION_SIGMAS = (2.0, 1.0, 0.5)  # keeps the graph connected when no sensor links two scans
+WHEEL_FREE_YAW_VAR = 1e6  # rad^2: a standing factor leaves the heading to the other sensors
+LATERAL_SLIP = 0.05  # sideways slip per metre driven, for wheel-only motion
+LATERAL_SIGMA = 0.02  # m
+# Constant velocity, when no sensor links two scans: loose, but not so loose that the solve is
+# ill-conditioned next to the radar's mm-level factors.
+WEAK_MOTION_SIGMAS = (0.5, 0.5, 0.2)
 FIRST_POSE_SIGMAS = (1e-3, 1e-3, 1e-3)
+ANCHORED_POSE_SIGMAS = (10.0, 10.0, 1.0)  # the anchor fit only seeds the frame
 BATCH_POSE_VARIANCES = (0.25, 0.25, 0.01)  # pose uncertainty assumed for association in batch
 MAX_HELD_KEYFRAMES = 300  # keyframes waiting for a GNSS anchor before giving up on GNSS
 MIN_ANCHOR_FIXES = 5
+RANSAC_TRIALS = 100
 SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the heading
+GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
+NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covariance
+TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
+ANCHOR_RESIDUAL_SIGMA = 1.0  # m: dead reckoning error allowed in the anchor fit's gate
 LANDMARK_RADIUS = 60.0  # m: the trees near the vehicle take part in the association
 
 
@@ -69,6 +80,7 @@ class BackendParams:
     late_buffer_s: float = 0.3
     anchor_min_spread: float = 10.0
     landmark_sigma: float = 0.15
+    max_trees: int = 10  # nearest trees per keyframe that enter the graph (iSAM2 cost grows fast)
     association: AssociationParams = field(default_factory=AssociationParams)
 
 
@@ -90,6 +102,8 @@ class Counters:
     sensor_gaps: int = 0
     gnss_used: int = 0
     gnss_unanchored: int = 0
+    gnss_late: int = 0
+    gnss_rejected: int = 0
     landmark_factors: int = 0
     landmarks: int = 0
 
@@ -108,6 +122,7 @@ class RadarSlam:
         self._anchored = not params.use_gnss
         self._local: dict[int, np.ndarray] = {}  # dead-reckoned poses while unanchored
         self._fixes: deque[GnssPosition] = deque()
+        self._gnss_covs: deque[np.ndarray] = deque(maxlen=NOMINAL_GNSS_FIXES)
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
         self._landmark_sightings: dict[int, int] = {}
@@ -128,6 +143,7 @@ class RadarSlam:
 
     def add_gnss(self, fix: GnssPosition) -> None:
         self._fixes.append(fix)
+        self._gnss_covs.append(fix.covariance)
         self.now = max(self.now, fix.t)
 
     def add_scan(
@@ -170,12 +186,15 @@ class RadarSlam:
     def _commit(self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray) -> PoseEstimate:
         self.graph.insert_pose(kf.index, tuple(guess))
         if prev is None:
-            self.graph.add_prior(kf.index, tuple(guess), FIRST_POSE_SIGMAS)
+            # Without GNSS the first pose defines the frame; with it, the fixes do.
+            sigmas = ANCHORED_POSE_SIGMAS if self.p.use_gnss else FIRST_POSE_SIGMAS
+            self.graph.add_prior(kf.index, tuple(guess), sigmas)
         else:
             self._add_motion_factors(prev, kf)
-        self._add_gnss_factors(kf, float(guess[2]))
+        pose_cov = self._predicted_covariance(kf)
+        self._add_gnss_factors(kf, guess, pose_cov)
         if self.p.use_landmarks and kf.trees is not None and len(kf.trees):
-            self._add_trees(kf, guess, self._predicted_covariance(kf))
+            self._add_trees(kf, guess, pose_cov)
         self._recent.append(kf)
         self.graph.update()
         return self._estimate(kf, guess)
@@ -203,47 +222,66 @@ class RadarSlam:
     # --- motion factors ------------------------------------------------------------------------
 
     def _motion(self, prev: Keyframe, kf: Keyframe) -> np.ndarray:
-        """Best guess of the motion prev -> kf: radar, else gyro and odometer, else standing."""
+        """Best guess of the motion prev -> kf from the sensors in use: radar, else gyro and
+        odometer, else the previous motion (constant velocity)."""
         radar = kf.radar
         if radar is not None and radar.valid and self.p.use_radar:
             return np.array([radar.dx, radar.dy, radar.dyaw])
-        dyaw = self._yaw_increment(prev, kf)
-        distance = self._distance(prev, kf)
-        turn = dyaw[0] if dyaw is not None else 0.0
+        dyaw = self._yaw_increment(prev, kf) if self.p.use_gyro else None
+        distance = self._distance(prev, kf) if self.p.use_odometer else None
+        if dyaw is None and distance is None:
+            return prev.motion.copy()
+        turn = dyaw[0] if dyaw is not None else float(prev.motion[2])
         if distance is None:
-            return np.array([0.0, 0.0, turn])
+            return np.array([prev.motion[0], prev.motion[1], turn])
         return np.array([distance[0] * math.cos(turn / 2), distance[0] * math.sin(turn / 2), turn])
 
     def _add_motion_factors(self, prev: Keyframe, kf: Keyframe) -> None:
         i, j = prev.index, kf.index
-        links = 0
-        radar = kf.radar
-        if self.p.use_radar and radar is not None:
-            if radar.valid:
-                delta = (radar.dx, radar.dy, radar.dyaw)
-                self.graph.add_odometry(i, j, delta, radar.covariance, self.p.odometry_kernel)
-                links += 1
-            else:
-                self.counters.radar_invalid += 1
+        radar = kf.radar if self.p.use_radar else None
+        if radar is not None and not radar.valid:
+            self.counters.radar_invalid += 1
+            radar = None
+        if radar is not None:
+            delta = (radar.dx, radar.dy, radar.dyaw)
+            self.graph.add_odometry(i, j, delta, radar.covariance, self.p.odometry_kernel)
         dyaw = self._yaw_increment(prev, kf) if self.p.use_gyro else None
+        distance = self._distance(prev, kf) if self.p.use_odometer else None
+        if distance is not None and distance[0] < STILL_DISTANCE:
+            # Standing: a range factor is singular at zero, so pin the position instead.
+            cov = np.diag([STILL_SIGMA**2, STILL_SIGMA**2, WHEEL_FREE_YAW_VAR])
+            self.graph.add_odometry(i, j, (0.0, 0.0, 0.0), cov, Kernel.NONE)
+            distance = None
+        if radar is None and distance is not None:
+            self._add_wheel_motion(i, j, kf, distance, dyaw)
+            return
         if dyaw is not None:
             self.graph.add_gyro(i, j, dyaw[0], dyaw[1])
-        distance = self._distance(prev, kf) if self.p.use_odometer else None
         if distance is not None:
-            links += self._add_distance(i, j, distance, dyaw[0] if dyaw is not None else 0.0)
-        if links == 0:  # only a yaw (or nothing) ties j to i: keep the graph well posed
+            turn = dyaw[0] if dyaw is not None else float(kf.motion[2])
+            self.graph.add_odometer_distance(i, j, *distance, turn, self.p.odometry_kernel)
+        elif radar is None:  # nothing fixes the position of j: constant velocity, loosely
             cov = np.diag(np.square(WEAK_MOTION_SIGMAS))
+            if dyaw is not None:
+                cov[2, 2] = dyaw[1]
             self.graph.add_odometry(i, j, tuple(kf.motion), cov, Kernel.NONE)
             self.counters.weak_links += 1
 
-    def _add_distance(self, i: int, j: int, distance: tuple[float, float], dyaw: float) -> int:
-        d, var = distance
-        if d < STILL_DISTANCE:  # a range factor is singular at zero: pin the position instead
-            cov = np.diag([STILL_SIGMA**2, STILL_SIGMA**2, 1e6])
-            self.graph.add_odometry(i, j, (0.0, 0.0, 0.0), cov, Kernel.NONE)
-        else:
-            self.graph.add_odometer_distance(i, j, d, var, dyaw, self.p.odometry_kernel)
-        return 1
+    def _add_wheel_motion(
+        self,
+        i: int,
+        j: int,
+        kf: Keyframe,
+        distance: tuple[float, float],
+        dyaw: tuple[float, float] | None,
+    ) -> None:
+        """Without radar, the wheels and gyro give the whole relative pose: distance along the
+        chord, a small lateral slip, and the yaw; a range factor alone would leave the heading
+        of the step free."""
+        lateral = LATERAL_SLIP * distance[0] + LATERAL_SIGMA
+        yaw_var = dyaw[1] if dyaw is not None else WEAK_MOTION_SIGMAS[2] ** 2
+        cov = np.diag([distance[1], lateral**2, yaw_var])
+        self.graph.add_odometry(i, j, tuple(kf.motion), cov, self.p.odometry_kernel)
 
     def _yaw_increment(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
         samples = self.gyro.window(prev.t, kf.t)
@@ -269,32 +307,61 @@ class RadarSlam:
     # --- GNSS ----------------------------------------------------------------------------------
 
     def _attach_fixes(self, kf: Keyframe) -> None:
-        """Fixes nearer to this keyframe's time than to the next one's belong to it."""
-        half = self._half_interval(kf)
-        while self._fixes and self._fixes[0].t <= kf.t + half:
+        """Fixes since the previous keyframe and up to half an interval past this one belong to
+        it (a late fix joins the next keyframe); they are moved to its time when added."""
+        prev = self._last
+        interval = kf.t - prev.t if prev is not None else self.p.late_buffer_s
+        while self._fixes and self._fixes[0].t <= kf.t + 0.5 * interval:
             fix = self._fixes.popleft()
-            if self.p.use_gnss and fix.t >= kf.t - half:
+            start = prev.t if prev is not None else kf.t - interval
+            if self.p.use_gnss and fix.t > start:
                 kf.fixes.append(fix)
+            elif self.p.use_gnss:
+                self.counters.gnss_late += 1
 
-    def _half_interval(self, kf: Keyframe) -> float:
-        if self._pending:
-            return 0.5 * (self._pending[0].t - kf.t)
-        return self.p.late_buffer_s
-
-    def _add_gnss_factors(self, kf: Keyframe, heading: float) -> None:
-        """Each fix, moved to the keyframe's time along the vehicle's heading."""
+    def _add_gnss_factors(self, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray) -> None:
+        """Each fix, moved to the keyframe's time along the heading, unless it fails the gate."""
         speed = self._speed(kf)
         for fix in kf.fixes:
             shift = speed * (kf.t - fix.t)
-            east_north = (
-                fix.east + shift * math.cos(heading),
-                fix.north + shift * math.sin(heading),
+            heading = float(guess[2])
+            east_north = np.array(
+                [fix.east + shift * math.cos(heading), fix.north + shift * math.sin(heading)]
             )
-            cov = fix.covariance + np.eye(2) * (SHIFT_ERROR * shift) ** 2
+            shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
+            if not self._gnss_consistent(east_north, guess, pose_cov + _pad(shift_cov)):
+                self.counters.gnss_rejected += 1
+                continue
             self.graph.add_gnss(
-                kf.index, east_north, cov, self.p.gnss_lever_arm, self.p.gnss_kernel
-            )
+                kf.index, tuple(east_north), fix.covariance + shift_cov, self.p.gnss_lever_arm,
+                self.p.gnss_kernel,
+            )  # fmt: skip
             self.counters.gnss_used += 1
+
+    def _gnss_consistent(self, east_north: np.ndarray, guess: np.ndarray, cov: np.ndarray) -> bool:
+        """Mahalanobis gate on the fix against the predicted antenna position.
+
+        The gate uses the receiver's usual covariance, not the fix's own: a multipath jump comes
+        with an inflated covariance that would let it through.
+        """
+        c, s = math.cos(guess[2]), math.sin(guess[2])
+        lx, ly = self.p.gnss_lever_arm
+        predicted = guess[:2] + np.array([c * lx - s * ly, s * lx + c * ly])
+        innovation = east_north - predicted
+        spread = cov[:2, :2] + self._nominal_gnss_cov()
+        return float(innovation @ np.linalg.solve(spread, innovation)) <= GNSS_GATE
+
+    def _nominal_gnss_cov(self) -> np.ndarray:
+        """The receiver's usual covariance: a low quantile of the recent ones."""
+        if not self._gnss_covs:
+            return np.eye(2)
+        covs = np.array(self._gnss_covs)
+        k = int(np.argsort([np.trace(c) for c in covs])[len(covs) // 4])
+        return covs[k]
+
+    def _trusted(self, fix: GnssPosition) -> bool:
+        """A fix whose covariance the receiver did not inflate (it sees part of multipath)."""
+        return np.trace(fix.covariance) <= TRUSTED_COV_RATIO * np.trace(self._nominal_gnss_cov())
 
     def _speed(self, kf: Keyframe) -> float:
         window = self.odometer.window(kf.t, kf.t)
@@ -304,10 +371,13 @@ class RadarSlam:
 
     def _anchor(self, force: bool = False) -> list[PoseEstimate]:
         """Fit the held dead-reckoned keyframes to their fixes, then commit them all."""
-        pairs = [(self._local[k.index], f) for k in self._held for f in k.fixes]
-        fit = anchor_transform(pairs, self.p.anchor_min_spread)
+        pairs = [(self._local[k.index], f) for k in self._held for f in k.fixes if self._trusted(f)]
+        radius = self._anchor_radius()
+        fit = anchor_transform(pairs, self.p.anchor_min_spread, radius)
         if fit is None and not force and len(self._held) < MAX_HELD_KEYFRAMES:
             return []
+        if fit is not None:
+            self._drop_outliers(fit, radius)
         if fit is None:  # no usable GNSS track: carry on in the local frame, without GNSS
             fit = np.zeros(3)
             self.counters.gnss_unanchored += sum(len(k.fixes) for k in self._held)
@@ -321,10 +391,26 @@ class RadarSlam:
             prev = kf
         return out
 
+    def _anchor_radius(self) -> float:
+        """How far a held fix may lie from the anchored track: 3 sigma of the receiver's usual
+        error plus the dead reckoning's."""
+        sigma2 = np.trace(self._nominal_gnss_cov()) / 2 + ANCHOR_RESIDUAL_SIGMA**2
+        return 3.0 * math.sqrt(sigma2)
+
+    def _drop_outliers(self, fit: np.ndarray, radius: float) -> None:
+        for kf in self._held:
+            placed = compose(fit, self._local[kf.index])[:2]
+            kept = [
+                f for f in kf.fixes if np.hypot(f.east - placed[0], f.north - placed[1]) <= radius
+            ]
+            self.counters.gnss_rejected += len(kf.fixes) - len(kept)
+            kf.fixes = kept
+
     # --- trees ---------------------------------------------------------------------------------
 
     def _add_trees(self, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray) -> None:
         assert kf.trees is not None
+        kf.trees = nearest(kf.trees, self.p.max_trees)
         nearby = self._landmark_map(guess)
         result = self.associator.associate(kf.index, guess, pose_cov, nearby, kf.trees)
         for obs, landmark in result.matches:
@@ -402,6 +488,16 @@ class RadarSlam:
         return ids, xy, counts
 
 
+def nearest(trees: LandmarkObservations, n: int) -> LandmarkObservations:
+    """The n closest trees: their positions are the most precise, and each costs iSAM2 time."""
+    if len(trees) <= n:
+        return trees
+    keep = np.sort(np.argsort(trees.range, kind="stable")[:n])
+    return LandmarkObservations(
+        trees.t, trees.bearing[keep], trees.range[keep], trees.covariance[keep]
+    )
+
+
 def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     return np.array(
@@ -414,24 +510,54 @@ def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
 
 
 def anchor_transform(
-    pairs: list[tuple[np.ndarray, GnssPosition]], min_spread: float
+    pairs: list[tuple[np.ndarray, GnssPosition]], min_spread: float, inlier_radius: float
 ) -> np.ndarray | None:
     """The planar rigid transform (x, y, yaw) taking local poses onto their GNSS fixes.
 
-    None until the fixes span `min_spread` metres (the heading is not observable before).
+    RANSAC over pairs of fixes (multipath jumps can be half of a short track), then least
+    squares on the inliers. None until the inliers span `min_spread` metres: the heading is not
+    observable before.
     """
     if len(pairs) < MIN_ANCHOR_FIXES:
         return None
     local = np.array([p[:2] for p, _ in pairs])
     enu = np.array([[f.east, f.north] for _, f in pairs])
-    if np.ptp(local, axis=0).max() < min_spread or np.ptp(enu, axis=0).max() < min_spread:
+    inliers = _ransac_inliers(local, enu, min_spread, inlier_radius)
+    if inliers.sum() < MIN_ANCHOR_FIXES or np.ptp(local[inliers], axis=0).max() < min_spread:
         return None
+    return _rigid_fit(local[inliers], enu[inliers])
+
+
+def _rigid_fit(local: np.ndarray, enu: np.ndarray) -> np.ndarray:
     lm, em = local.mean(axis=0), enu.mean(axis=0)
     h = (local - lm).T @ (enu - em)
     theta = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
     c, s = math.cos(theta), math.sin(theta)
     offset = em - np.array([[c, -s], [s, c]]) @ lm
     return np.array([offset[0], offset[1], theta])
+
+
+def _ransac_inliers(
+    local: np.ndarray, enu: np.ndarray, min_spread: float, radius: float
+) -> np.ndarray:
+    rng = np.random.default_rng(0)  # deterministic: the same data anchors the same way
+    best = np.zeros(len(local), dtype=bool)
+    for _ in range(RANSAC_TRIALS):
+        i, j = rng.choice(len(local), 2, replace=False)
+        if np.hypot(*(local[i] - local[j])) < 0.5 * min_spread:
+            continue
+        fit = _rigid_fit(local[[i, j]], enu[[i, j]])
+        placed = np.array([compose(fit, np.array([x, y, 0.0]))[:2] for x, y in local])
+        inliers = np.hypot(*(placed - enu).T) <= radius
+        if inliers.sum() > best.sum():
+            best = inliers
+    return best
+
+
+def _pad(cov2: np.ndarray) -> np.ndarray:
+    out = np.zeros((3, 3))
+    out[:2, :2] = cov2
+    return out
 
 
 def _without_gnss(p: BackendParams) -> BackendParams:

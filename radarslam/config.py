@@ -105,5 +105,7 @@ class SlamConfig(BaseModel):
     gnss_min_sigma: float = Field(default=0.3, gt=0.0, description="m: floor on a fix's sigma")
     late_buffer_s: float = Field(default=0.3, ge=0.0, description="how late a sample may arrive")
     anchor_min_spread: float = Field(default=10.0, gt=0.0, description="m of GNSS track to anchor")
+    deskew: bool = True  # radar odometry corrects motion distortion (slower, more accurate)
+    max_trees: int = Field(default=10, ge=1, description="nearest trees per keyframe in the graph")
     association: AssociationConfig = AssociationConfig()
     loop_closure: LoopClosureConfig = LoopClosureConfig()

@@ -92,6 +92,7 @@ def backend_params(cfg: SlamConfig) -> BackendParams:
         late_buffer_s=cfg.late_buffer_s,
         anchor_min_spread=cfg.anchor_min_spread,
         landmark_sigma=cfg.association.landmark_sigma,
+        max_trees=cfg.max_trees,
         association=AssociationParams(
             gate_probability=cfg.association.gate_probability,
             confirm_sightings=cfg.association.confirm_sightings,
@@ -244,7 +245,9 @@ class SlamRun:
             )
         self.last_scan_t = scan.t
         self.scans += 1
-        self.odometry = self.odometry or RadarOdometry(params_for(scan, RotationMethod.RADON))
+        if self.odometry is None:
+            params = params_for(scan, RotationMethod.RADON, self.cfg.deskew)
+            self.odometry = RadarOdometry(params)
         rel = self.odometry.process(scan)
         trees = None
         if Sensor.LANDMARKS in self.sensors:

@@ -1,0 +1,800 @@
+"""EKF fallback: a pose from gyro, odometer, GNSS, radar and landmarks when the graph degrades.
+
+Built on filterpy's `ExtendedKalmanFilter` (which takes no motion model: `predict_x` is overridden
+and sets `self.F`; its `update` already uses the Joseph form, and a residual hook wraps angles).
+
+State (6): [x, y, yaw, v, yaw_rate, gyro_bias], world frame ENU/REP-103, v along the body x axis.
+While a radar clone is held the state is augmented to 9 with the cloned pose [xc, yc, yawc].
+
+Design choices
+- Process model: constant speed and turn rate (midpoint integration, sub-stepped to at most
+  `EkfParams.max_step`), driven by white acceleration and yaw acceleration noise, a random walk on
+  the gyro bias and a small position noise for wheel slip / model error.
+- Gyro and odometer are *measurements*, not control inputs: gyro z = yaw_rate + bias, odometer
+  z = v (its speed field; the cumulative distance is not used). The state keeps v and yaw_rate, so
+  the filter coasts on them through a gyro or odometer outage. The bias is only observable through
+  yaw information (GNSS track, radar relative poses, landmarks), which splits yaw_rate from bias.
+- Radar odometry (T_0^-1 T_1) uses stochastic cloning: `clone(t0)` copies the pose into the state
+  with its full cross-covariance, `update_relative(rel)` applies h = T_clone^-1 T_now and re-clones
+  at rel.t1 for the next pair.
+- Every update is Mahalanobis-gated (chi-square at `gate_probability`); per sensor the filter counts
+  accepted / rejected / skipped updates and keeps the last NIS and a bounded NIS history.
+- Late measurements (t earlier than the filter time, within `max_lag`) are shifted to the filter
+  time by the filter's own propagated motion since then (a dead-reckoned chain kept for `max_lag`
+  seconds, unaffected by update jumps); older ones are skipped and counted.
+- `seed(estimate)` replaces the pose and its covariance by the factor graph's estimate while
+  keeping v, yaw_rate, bias and their conditional covariance given the pose (see `seed`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import NamedTuple
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from radarslam.types import (
+    GyroSample,
+    LandmarkObservations,
+    OdometerSample,
+    PoseEstimate,
+    RelativePose,
+)
+
+# state layout
+IX, IY, IYAW, IV, IW, IB = range(6)
+N_CORE = 6
+N_POSE = 3
+N_AUGMENTED = N_CORE + N_POSE
+POSE = slice(0, N_POSE)
+CLONE = slice(N_CORE, N_AUGMENTED)
+ICLONE_YAW = N_CORE + 2
+POSE_DOF = 3
+MAX_MEASUREMENT_DIM = 3
+
+# NIS records kept per sensor for a health monitor
+NIS_HISTORY = 500
+# a clone matches a relative pose when their start times agree to this (s)
+CLONE_TIME_TOLERANCE = 1e-6
+# a span this close above a multiple of max_step takes no extra prediction step
+STEP_ROUNDING = 1e-9
+TWO_PI = 2.0 * math.pi
+
+
+class Sensor(StrEnum):
+    """Update sources, the keys of `FallbackEkf.stats` (SEED counts `seed` calls)."""
+
+    GYRO = "gyro"
+    ODOMETER = "odometer"
+    GNSS = "gnss"
+    RADAR = "radar"
+    LANDMARK = "landmark"
+    SEED = "seed"
+
+
+class SkipReason(StrEnum):
+    STALE = "stale"  # older than max_lag behind the filter time
+    NO_CLONE = "no_clone"
+    CLONE_MISMATCH = "clone_mismatch"  # rel.t0 differs from the held clone's time
+    INVALID = "invalid"  # RelativePose.valid is False, or a non-finite input
+    SINGULAR = "singular"  # innovation covariance not positive definite
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Noise densities are per sqrt(s) (continuous white noise); sigmas are 1-sigma."""
+
+    accel_noise: float = 0.5  # m/s^2/sqrt(Hz) on dv/dt
+    yaw_accel_noise: float = 0.05  # rad/s^2/sqrt(Hz) on d(yaw_rate)/dt
+    bias_random_walk: float = 1e-4  # rad/s/sqrt(s) on d(bias)/dt
+    position_noise: float = 0.02  # m/sqrt(s) on x and y (slip, model error)
+    initial_position_sigma: float = 10.0  # m
+    initial_yaw_sigma: float = 0.2  # rad
+    initial_speed_sigma: float = 2.0  # m/s
+    initial_yaw_rate_sigma: float = 0.2  # rad/s
+    initial_bias_sigma: float = 0.02  # rad/s
+    gate_probability: float = 0.999
+    max_step: float = 0.02  # s, longest single prediction step
+    max_lag: float = 0.5  # s, late measurements older than this are skipped
+    # after this many consecutive gate rejections of one sensor its next update is applied anyway
+    # (a filter that lost track would otherwise lock itself out); None never forces
+    relock_after: int | None = 50
+    gnss_lever_arm: tuple[float, float] = (0.0, 0.0)  # antenna in the body frame (m)
+
+    def initial_covariance(self) -> np.ndarray:
+        sigmas = [
+            self.initial_position_sigma,
+            self.initial_position_sigma,
+            self.initial_yaw_sigma,
+            self.initial_speed_sigma,
+            self.initial_yaw_rate_sigma,
+            self.initial_bias_sigma,
+        ]
+        return np.diag(np.square(sigmas))
+
+
+@dataclass(frozen=True)
+class GnssPosition:
+    """A GNSS antenna position already in local ENU (m) with its 2x2 covariance (m^2)."""
+
+    t: float
+    east: float
+    north: float
+    covariance: np.ndarray
+
+
+class NisRecord(NamedTuple):
+    t: float
+    nis: float
+    dof: int
+    accepted: bool
+
+
+@dataclass
+class SensorStats:
+    """Counters and NIS of one update source (NIS is recorded for rejected updates too).
+
+    `accepted` counts applied updates, `forced` the subset applied despite the gate (relock).
+    """
+
+    accepted: int = 0
+    rejected: int = 0
+    forced: int = 0
+    consecutive_rejected: int = 0
+    skipped: Counter[SkipReason] = field(default_factory=Counter)
+    last_nis: float = math.nan
+    history: deque[NisRecord] = field(default_factory=lambda: deque(maxlen=NIS_HISTORY))
+
+    @property
+    def n_skipped(self) -> int:
+        return sum(self.skipped.values())
+
+
+# ---------------------------------------------------------------------------------------------
+# SE(2) helpers on (x, y, yaw) arrays
+
+
+def wrap(angle: float) -> float:
+    """Scalar wrap to (-pi, pi] (radarslam.types.wrap_angle without its array overhead)."""
+    wrapped = math.remainder(angle, TWO_PI)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def _rot(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ∘ b: pose b given in the frame of a, expressed in a's parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])])
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return np.array([-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap(-a[2])])
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^-1 ∘ b: pose b in the frame of a."""
+    return compose(inverse(a), b)
+
+
+def compose_jacobians(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians of compose(a, b) with respect to a and to b."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    ja = np.eye(3)
+    ja[0, 2] = -s * b[0] - c * b[1]
+    ja[1, 2] = c * b[0] - s * b[1]
+    jb = np.eye(3)
+    jb[:2, :2] = [[c, -s], [s, c]]
+    return ja, jb
+
+
+# ---------------------------------------------------------------------------------------------
+# process model
+
+
+def motion_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant speed and turn rate over dt (midpoint heading): the new core state and its F."""
+    yaw, v, w = x[IYAW], x[IV], x[IW]
+    heading = yaw + 0.5 * w * dt
+    c, s = math.cos(heading), math.sin(heading)
+    new = x[:N_CORE].copy()
+    new[IX] += v * dt * c
+    new[IY] += v * dt * s
+    new[IYAW] = wrap(yaw + w * dt)
+    f = np.eye(N_CORE)
+    f[IX, IYAW], f[IY, IYAW] = -v * dt * s, v * dt * c
+    f[IX, IV], f[IY, IV] = dt * c, dt * s
+    f[IX, IW], f[IY, IW] = -0.5 * v * dt * dt * s, 0.5 * v * dt * dt * c
+    f[IYAW, IW] = dt
+    return new, f
+
+
+def process_noise(x: np.ndarray, dt: float, params: EkfParams) -> np.ndarray:
+    """Discrete Q over the core state for one step of dt.
+
+    White acceleration acts along the heading on (position, v), white yaw acceleration on
+    (yaw, yaw_rate) — each pair gets q * [[dt^3/3, dt^2/2], [dt^2/2, dt]] — plus a position noise
+    on x, y and a random walk on the bias.
+    """
+    q = np.zeros((N_CORE, N_CORE))
+    c, s = math.cos(x[IYAW]), math.sin(x[IYAW])
+    qa, qw = params.accel_noise**2, params.yaw_accel_noise**2
+    slip = params.position_noise**2 * dt
+    pos, cross = qa * dt**3 / 3.0, qa * dt**2 / 2.0
+    q[IX, IX], q[IY, IY] = pos * c * c + slip, pos * s * s + slip
+    q[IX, IY] = q[IY, IX] = pos * c * s
+    q[IX, IV] = q[IV, IX] = cross * c
+    q[IY, IV] = q[IV, IY] = cross * s
+    q[IV, IV] = qa * dt
+    q[IYAW, IYAW] = qw * dt**3 / 3.0
+    q[IYAW, IW] = q[IW, IYAW] = qw * dt**2 / 2.0
+    q[IW, IW] = qw * dt
+    q[IB, IB] = params.bias_random_walk**2 * dt
+    return q
+
+
+# ---------------------------------------------------------------------------------------------
+# measurement models (x is the full state, 6 or 9 long)
+
+
+def gnss_h(x: np.ndarray, lever_arm: Sequence[float]) -> np.ndarray:
+    """Antenna position in the world: vehicle position + R(yaw) lever_arm."""
+    return x[:2] + _rot(float(x[IYAW])) @ np.asarray(lever_arm, dtype=float)
+
+
+def gnss_jacobian(x: np.ndarray, lever_arm: Sequence[float]) -> np.ndarray:
+    lx, ly = lever_arm
+    c, s = math.cos(x[IYAW]), math.sin(x[IYAW])
+    h = np.zeros((2, len(x)))
+    h[0, IX] = h[1, IY] = 1.0
+    h[0, IYAW], h[1, IYAW] = -s * lx - c * ly, c * lx - s * ly
+    return h
+
+
+def relative_pose_h(x: np.ndarray) -> np.ndarray:
+    """T_clone^-1 T_current as (dx, dy, dyaw) for the augmented state."""
+    return between(x[CLONE], x[POSE])
+
+
+def relative_pose_jacobian(x: np.ndarray) -> np.ndarray:
+    """d relative_pose_h / d x (3 x 9)."""
+    c, s = math.cos(x[ICLONE_YAW]), math.sin(x[ICLONE_YAW])
+    rt = np.array([[c, s], [-s, c]])
+    d = x[:2] - x[N_CORE : N_CORE + 2]
+    h = np.zeros((3, N_AUGMENTED))
+    h[:2, IX : IY + 1] = rt
+    h[:2, N_CORE : N_CORE + 2] = -rt
+    h[:2, ICLONE_YAW] = np.array([[-s, c], [-c, -s]]) @ d
+    h[2, IYAW], h[2, ICLONE_YAW] = 1.0, -1.0
+    return h
+
+
+def landmark_h(x: np.ndarray, landmark: np.ndarray) -> np.ndarray:
+    """(bearing, range) of a world landmark seen from the vehicle pose."""
+    d = landmark - x[:2]
+    return np.array([wrap(math.atan2(d[1], d[0]) - x[IYAW]), math.hypot(d[0], d[1])])
+
+
+def landmark_jacobians(x: np.ndarray, landmark: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d landmark_h / d x (2 x len(x)) and d landmark_h / d landmark (2 x 2)."""
+    dx, dy = landmark - x[:2]
+    r2 = dx * dx + dy * dy
+    r = math.sqrt(r2)
+    h_l = np.array([[-dy / r2, dx / r2], [dx / r, dy / r]])
+    h = np.zeros((2, len(x)))
+    h[:, IX : IY + 1] = -h_l
+    h[0, IYAW] = -1.0
+    return h, h_l
+
+
+def pose_nees(estimate: PoseEstimate, truth: Sequence[float]) -> float:
+    """NEES of (x, y, yaw) against a true pose, yaw error wrapped."""
+    e = np.array(
+        [
+            estimate.x - truth[0],
+            estimate.y - truth[1],
+            wrap(estimate.yaw - truth[2]),
+        ]
+    )
+    return float(e @ np.linalg.solve(estimate.covariance, e))
+
+
+@functools.cache
+def _selector(dim: int, columns: tuple[int, ...]) -> np.ndarray:
+    """A read-only 1 x dim measurement row summing the given state entries."""
+    h = np.zeros((1, dim))
+    h[0, list(columns)] = 1.0
+    h.setflags(write=False)
+    return h
+
+
+@functools.cache
+def _residual(angle_rows: tuple[int, ...]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A filterpy residual hook: z - h with the given rows wrapped to (-pi, pi]."""
+
+    def residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+        y = np.asarray(z, dtype=float) - hx
+        for row in angle_rows:
+            y[row] = wrap(y[row])
+        return y
+
+    return residual
+
+
+class _MotionChain:
+    """The filter's own dead-reckoned motion (update jumps excluded) over the last `span` s."""
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self.t: deque[float] = deque()
+        self.pose: deque[np.ndarray] = deque()
+
+    def restart(self, t: float) -> None:
+        self.t.clear()
+        self.pose.clear()
+        self.t.append(t)
+        self.pose.append(np.zeros(3))
+
+    def advance(self, t: float, step: np.ndarray) -> None:
+        self.t.append(t)
+        self.pose.append(compose(self.pose[-1], step))
+        while len(self.t) > 2 and self.t[1] < t - self.span:
+            self.t.popleft()
+            self.pose.popleft()
+
+    def at(self, t: float) -> np.ndarray | None:
+        """Chain pose at time t (interpolated), None before the window."""
+        if t >= self.t[-1]:
+            return self.pose[-1]
+        if t < self.t[0]:
+            return None
+        i = len(self.t) - 1
+        while self.t[i - 1] > t:
+            i -= 1
+        t0, t1 = self.t[i - 1], self.t[i]
+        a = (t - t0) / (t1 - t0)
+        p0, p1 = self.pose[i - 1], self.pose[i]
+        xy = (1.0 - a) * p0[:2] + a * p1[:2]
+        return np.array([xy[0], xy[1], wrap(p0[2] + a * wrap(p1[2] - p0[2]))])
+
+    def since(self, t: float) -> np.ndarray | None:
+        """Motion from time t to the latest time, in the frame at t (None if t is too old)."""
+        if t >= self.t[-1]:
+            return np.zeros(3)
+        then = self.at(t)
+        return None if then is None else between(then, self.pose[-1])
+
+
+@dataclass
+class _Clone:
+    t: float  # nominal time (the relative pose's t0)
+    offset: np.ndarray  # own motion from t to the filter time at which the pose was cloned
+
+
+class FallbackEkf(ExtendedKalmanFilter):
+    """Pose EKF over [x, y, yaw, v, yaw_rate, gyro_bias] with radar stochastic cloning.
+
+    Feed time-ordered samples through the `process_*`, `clone`/`update_relative` and
+    `update_landmarks` methods; each predicts up to the sample time and returns whether the update
+    was applied. `pose()` gives the current estimate; `seed()` resets the pose from the graph.
+    """
+
+    def __init__(self, params: EkfParams | None = None) -> None:
+        super().__init__(dim_x=N_CORE, dim_z=MAX_MEASUREMENT_DIM)
+        self.params = params if params is not None else EkfParams()
+        self.t: float | None = None
+        self.x = np.zeros(N_CORE)
+        self.P = self.params.initial_covariance()
+        self.stats: dict[Sensor, SensorStats] = {s: SensorStats() for s in Sensor}
+        self._clone: _Clone | None = None
+        self._chain = _MotionChain(self.params.max_lag)
+        self._dt = 0.0
+        self._gates: dict[int, float] = {}
+
+    # --- state management --------------------------------------------------------------------
+
+    def reset(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
+        """Set the core state (6) and covariance (6x6) at time t; drops any clone."""
+        x = np.asarray(x, dtype=float).copy()
+        P = np.asarray(P, dtype=float).copy()
+        if x.shape != (N_CORE,) or P.shape != (N_CORE, N_CORE):
+            raise ValueError(f"reset needs a {N_CORE}-state and its covariance")
+        x[IYAW] = wrap(x[IYAW])
+        self._set_dim(N_CORE)
+        self.x, self.P = x, 0.5 * (P + P.T)
+        self.t = float(t)
+        self._clone = None
+        self._chain.restart(t)
+
+    def seed(self, estimate: PoseEstimate) -> bool:
+        """Replace the pose and its covariance by an external estimate, keeping v, yaw_rate, bias.
+
+        The pose error is mapped linearly e' = M e with M = chol(C) chol(P_pose)^-1, so the pose
+        block becomes C exactly, the cross-covariances follow M and the covariance of v, yaw_rate
+        and bias *given the pose* is unchanged (their learned correlation with yaw survives). A held
+        clone moves rigidly with the pose (the clone-to-now relative pose and its covariance are
+        kept). An estimate older than the filter time is carried forward by the filter's own motion
+        since then; one older than max_lag is skipped. The first seed of an unstarted filter
+        initialises it with the default covariance for v, yaw_rate and bias.
+        """
+        cov = np.asarray(estimate.covariance, dtype=float)
+        target = np.array([estimate.x, estimate.y, estimate.yaw], dtype=float)
+        stats = self.stats[Sensor.SEED]
+        if cov.shape != (3, 3) or not (np.all(np.isfinite(cov)) and np.all(np.isfinite(target))):
+            stats.skipped[SkipReason.INVALID] += 1
+            return False
+        if self.t is None:
+            self._start(estimate.t)
+        shifted = self._carry_forward(estimate.t, target, cov)
+        if shifted is None:
+            stats.skipped[SkipReason.STALE] += 1
+            return False
+        try:
+            self._replace_pose(*shifted)
+        except np.linalg.LinAlgError:
+            stats.skipped[SkipReason.SINGULAR] += 1
+            return False
+        stats.accepted += 1
+        return True
+
+    def pose(self) -> PoseEstimate:
+        """The current pose estimate (t is nan before the first sample)."""
+        t = math.nan if self.t is None else self.t
+        return PoseEstimate(
+            t, float(self.x[IX]), float(self.x[IY]), float(self.x[IYAW]), self.P[POSE, POSE].copy()
+        )
+
+    def nees(self, truth: Sequence[float]) -> float:
+        """NEES of the current pose against a true (x, y, yaw)."""
+        return pose_nees(self.pose(), truth)
+
+    @property
+    def bias(self) -> float:
+        return float(self.x[IB])
+
+    @property
+    def speed(self) -> float:
+        return float(self.x[IV])
+
+    @property
+    def yaw_rate(self) -> float:
+        return float(self.x[IW])
+
+    @property
+    def has_clone(self) -> bool:
+        return self._clone is not None
+
+    # --- prediction ----------------------------------------------------------------------------
+
+    def predict(self, dt: float) -> None:
+        """One prediction step of dt seconds (filterpy's predict with this model's F and Q)."""
+        self._dt = dt
+        q = np.zeros((self.dim_x, self.dim_x))
+        q[:N_CORE, :N_CORE] = process_noise(self.x, dt, self.params)
+        self.Q = q
+        before = self.x[POSE].copy()
+        super().predict()
+        self.P = 0.5 * (self.P + self.P.T)
+        if self.t is not None:
+            self.t += dt
+            self._chain.advance(self.t, between(before, self.x[POSE]))
+
+    def predict_x(self, u: object = 0) -> None:
+        """Propagate the core state by the constant speed/turn-rate model; the clone stays."""
+        new, f_core = motion_model(self.x, self._dt)
+        self.F = np.eye(self.dim_x)
+        self.F[:N_CORE, :N_CORE] = f_core
+        self.x = self.x.copy()
+        self.x[:N_CORE] = new
+
+    def predict_to(self, t: float) -> None:
+        """Predict up to time t in steps of at most max_step (no-op if t is not ahead)."""
+        if self.t is None:
+            self._start(t)
+            return
+        span = t - self.t
+        if span <= 0.0:
+            return
+        n = max(1, math.ceil(span / self.params.max_step - STEP_ROUNDING))
+        for _ in range(n):
+            self.predict(span / n)
+        self.t = float(t)  # no accumulated rounding
+        self._chain.t[-1] = t
+
+    # --- sensors -------------------------------------------------------------------------------
+
+    def process_gyro(self, sample: GyroSample) -> bool:
+        """Gyro yaw rate: z = yaw_rate + bias."""
+        if not self._advance(Sensor.GYRO, sample.t):
+            return False
+        h = _selector(self.dim_x, (IW, IB))
+        z = np.array([sample.yaw_rate])
+        r = np.array([[sample.sigma**2]])
+        return self._gated_update(Sensor.GYRO, sample.t, z, h @ self.x, h, r)
+
+    def process_odometer(self, sample: OdometerSample) -> bool:
+        """Odometer speed: z = v."""
+        if not self._advance(Sensor.ODOMETER, sample.t):
+            return False
+        h = _selector(self.dim_x, (IV,))
+        z = np.array([sample.speed])
+        r = np.array([[sample.sigma**2]])
+        return self._gated_update(Sensor.ODOMETER, sample.t, z, h @ self.x, h, r)
+
+    def process_gnss(self, fix: GnssPosition, lever_arm: Sequence[float] | None = None) -> bool:
+        """GNSS antenna position in ENU; lever_arm (body frame) defaults to the params' one."""
+        arm = self.params.gnss_lever_arm if lever_arm is None else tuple(lever_arm)
+        if not self._advance(Sensor.GNSS, fix.t):
+            return False
+        motion = self._chain.since(fix.t)
+        assert motion is not None  # _advance checked the lag
+        then = compose(self.x[POSE], inverse(motion))
+        z = np.array([fix.east, fix.north]) + gnss_h(self.x, arm) - gnss_h(then, arm)
+        return self._gated_update(
+            Sensor.GNSS,
+            fix.t,
+            z,
+            gnss_h(self.x, arm),
+            gnss_jacobian(self.x, arm),
+            np.asarray(fix.covariance, dtype=float),
+        )
+
+    def clone(self, t: float) -> bool:
+        """Clone the pose at radar scan time t into the state (replacing any clone held)."""
+        if self.t is None:
+            self._start(t)
+        self.predict_to(t)
+        offset = self._chain.since(t)
+        if offset is None:
+            self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
+            self._drop_clone()
+            return False
+        self._drop_clone()
+        j = np.zeros((N_AUGMENTED, N_CORE))
+        j[:N_CORE, :N_CORE] = np.eye(N_CORE)
+        j[CLONE, POSE] = np.eye(N_POSE)
+        self.x = j @ self.x
+        self.P = j @ self.P @ j.T
+        self._set_dim(N_AUGMENTED)
+        self._clone = _Clone(t, offset)
+        return True
+
+    def update_relative(self, rel: RelativePose, reclone: bool = True) -> bool:
+        """Radar odometry T_0^-1 T_1 against the clone taken at rel.t0; re-clones at rel.t1.
+
+        Skipped (and counted) when there is no clone, rel.t0 does not match the clone time, rel is
+        invalid or too old; gated like every update.
+        """
+        stats = self.stats[Sensor.RADAR]
+        reason = self._relative_skip_reason(rel)
+        if reason is SkipReason.STALE:
+            stats.skipped[reason] += 1
+            self._drop_clone()
+            return False
+        self.predict_to(rel.t1)
+        applied = False
+        if reason is not None:
+            stats.skipped[reason] += 1
+        else:
+            applied = self._relative_update(rel)
+        if reclone:
+            self.clone(rel.t1)
+        return applied
+
+    def update_landmarks(
+        self,
+        obs: LandmarkObservations,
+        landmark_xy: np.ndarray,
+        landmark_cov: np.ndarray | None = None,
+    ) -> int:
+        """Bearing-range updates against known landmarks; row i of landmark_xy is matched to
+        observation i (rows of NaN are unmatched). The landmark covariance [n, 2, 2] is propagated
+        into R. Each observation is gated on its own; returns the number applied."""
+        if len(obs) == 0 or not self._advance(Sensor.LANDMARK, obs.t):
+            return 0
+        motion = self._chain.since(obs.t)
+        assert motion is not None
+        landmark_xy = np.asarray(landmark_xy, dtype=float)
+        applied = 0
+        for i in range(len(obs)):
+            if not np.all(np.isfinite(landmark_xy[i])):
+                continue
+            z = _shift_bearing_range(obs.bearing[i], obs.range[i], motion)
+            lm_cov = None if landmark_cov is None else landmark_cov[i]
+            applied += self._landmark_update(obs.t, z, obs.covariance[i], landmark_xy[i], lm_cov)
+        return applied
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _start(self, t: float) -> None:
+        self.t = float(t)
+        self._chain.restart(t)
+
+    def _set_dim(self, n: int) -> None:
+        self.dim_x = n
+        self._I = np.eye(n)
+        self.F = np.eye(n)
+        self.Q = np.zeros((n, n))
+
+    def _drop_clone(self) -> None:
+        if self.dim_x != N_CORE:
+            self.x = self.x[:N_CORE].copy()
+            self.P = self.P[:N_CORE, :N_CORE].copy()
+            self._set_dim(N_CORE)
+        self._clone = None
+
+    def _advance(self, sensor: Sensor, t: float) -> bool:
+        """Predict to t; False (and counted) when t is more than max_lag behind."""
+        if self.t is None:
+            self._start(t)
+        assert self.t is not None
+        if t < self.t - self.params.max_lag or self._chain.at(t) is None:
+            self.stats[sensor].skipped[SkipReason.STALE] += 1
+            return False
+        self.predict_to(t)
+        return True
+
+    def _carry_forward(
+        self, t: float, pose: np.ndarray, cov: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """A pose at time t moved to the filter time by the filter's own motion since t."""
+        self.predict_to(t)
+        motion = self._chain.since(t)
+        if motion is None:
+            return None
+        ja, _ = compose_jacobians(pose, motion)
+        return compose(pose, motion), ja @ cov @ ja.T
+
+    def _replace_pose(self, pose: np.ndarray, cov: np.ndarray) -> None:
+        old_pose = self.x[POSE].copy()
+        m = np.linalg.cholesky(0.5 * (cov + cov.T)) @ np.linalg.inv(
+            np.linalg.cholesky(self.P[POSE, POSE])
+        )
+        t = np.eye(self.dim_x)
+        t[POSE, POSE] = m
+        self.x = self.x.copy()
+        self.x[POSE] = pose
+        if self._clone is not None:
+            t[CLONE, POSE] = m - np.eye(N_POSE)
+            correction = compose(pose, inverse(old_pose))
+            self.x[CLONE] = compose(correction, self.x[CLONE])
+        p = t @ self.P @ t.T
+        p[POSE, POSE] = 0.5 * (cov + cov.T)
+        self.P = 0.5 * (p + p.T)
+
+    def _relative_skip_reason(self, rel: RelativePose) -> SkipReason | None:
+        if not rel.valid or not np.all(np.isfinite([rel.dx, rel.dy, rel.dyaw])):
+            return SkipReason.INVALID
+        if self.t is not None and rel.t1 < self.t - self.params.max_lag:
+            return SkipReason.STALE
+        if self._clone is None:
+            return SkipReason.NO_CLONE
+        if abs(rel.t0 - self._clone.t) > CLONE_TIME_TOLERANCE:
+            return SkipReason.CLONE_MISMATCH
+        return None
+
+    def _relative_update(self, rel: RelativePose) -> bool:
+        assert self._clone is not None
+        motion = self._chain.since(rel.t1)
+        if motion is None:
+            self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
+            return False
+        z, r = _shift_relative(rel, self._clone.offset, motion)
+        h = relative_pose_jacobian(self.x)
+        hx = relative_pose_h(self.x)
+        return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
+
+    def _landmark_update(
+        self,
+        t: float,
+        z: np.ndarray,
+        cov: np.ndarray,
+        landmark: np.ndarray,
+        landmark_cov: np.ndarray | None,
+    ) -> bool:
+        h, h_l = landmark_jacobians(self.x, landmark)
+        r = np.asarray(cov, dtype=float)
+        if landmark_cov is not None:
+            r = r + h_l @ landmark_cov @ h_l.T
+        hx = landmark_h(self.x, landmark)
+        return self._gated_update(Sensor.LANDMARK, t, z, hx, h, r, angle_rows=(0,))
+
+    def _gate(self, dof: int) -> float:
+        if dof not in self._gates:
+            self._gates[dof] = float(chi2.ppf(self.params.gate_probability, dof))
+        return self._gates[dof]
+
+    def _passes_gate(self, stats: SensorStats, nis: float, dof: int) -> bool:
+        """The chi-square gate, with relock after too many consecutive rejections."""
+        if nis <= self._gate(dof):
+            stats.consecutive_rejected = 0
+            return True
+        relock = self.params.relock_after
+        if relock is not None and stats.consecutive_rejected >= relock:
+            stats.consecutive_rejected = 0
+            stats.forced += 1
+            return True
+        stats.consecutive_rejected += 1
+        stats.rejected += 1
+        return False
+
+    def _gated_update(
+        self,
+        sensor: Sensor,
+        t: float,
+        z: np.ndarray,
+        hx: np.ndarray,
+        h: np.ndarray,
+        r: np.ndarray,
+        angle_rows: tuple[int, ...] = (),
+    ) -> bool:
+        """Chi-square gate, then filterpy's (Joseph-form) update; records the NIS at time t."""
+        stats = self.stats[sensor]
+        residual = _residual(angle_rows)
+        y = residual(z, hx)
+        nis = _nis(y, h @ self.P @ h.T + r)
+        if not (math.isfinite(nis) and nis >= 0.0):
+            stats.skipped[SkipReason.SINGULAR] += 1
+            return False
+        accepted = self._passes_gate(stats, nis, len(z))
+        stats.last_nis = nis
+        stats.history.append(NisRecord(float(t), nis, len(z), accepted))
+        if not accepted:
+            return False
+        super().update(z, lambda _x: h, lambda _x: hx, R=r, residual=residual)
+        self._normalise()
+        stats.accepted += 1
+        return True
+
+    def _normalise(self) -> None:
+        """Wrap yaw (and the clone's yaw) and keep P symmetric."""
+        self.x[IYAW] = wrap(self.x[IYAW])
+        if self.dim_x == N_AUGMENTED:
+            self.x[ICLONE_YAW] = wrap(self.x[ICLONE_YAW])
+        self.P = 0.5 * (self.P + self.P.T)
+
+
+def _nis(y: np.ndarray, s: np.ndarray) -> float:
+    """y^T S^-1 y (nan when S is singular)."""
+    if len(y) == 1:
+        return float(y[0] * y[0] / s[0, 0]) if s[0, 0] > 0.0 else math.nan
+    try:
+        return float(y @ np.linalg.solve(s, y))
+    except np.linalg.LinAlgError:
+        return math.nan
+
+
+def _shift_relative(
+    rel: RelativePose, clone_offset: np.ndarray, motion: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Measurement T(t0)^-1 T(t1) moved to clone time and filter time: a^-1 ∘ z ∘ b.
+
+    a is the own motion from t0 to the cloning time, b from t1 to now; the covariance follows.
+    """
+    z = np.array([rel.dx, rel.dy, rel.dyaw], dtype=float)
+    a_inv = inverse(clone_offset)
+    left = compose(a_inv, z)
+    _, j_z = compose_jacobians(a_inv, z)
+    j_left, _ = compose_jacobians(left, motion)
+    j = j_left @ j_z
+    return compose(left, motion), j @ np.asarray(rel.covariance, dtype=float) @ j.T
+
+
+def _shift_bearing_range(bearing: float, rng: float, motion: np.ndarray) -> np.ndarray:
+    """A bearing-range seen at t moved into the body frame at the filter time."""
+    if not np.any(motion):
+        return np.array([bearing, rng])
+    point = np.array([rng * math.cos(bearing), rng * math.sin(bearing)])
+    local = _rot(float(motion[2])).T @ (point - motion[:2])
+    return np.array([math.atan2(local[1], local[0]), math.hypot(local[0], local[1])])
