@@ -48,6 +48,7 @@ MAX_HELD_KEYFRAMES = 300  # keyframes waiting for a GNSS anchor before giving up
 MIN_ANCHOR_FIXES = 5
 RANSAC_TRIALS = 100
 SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the heading
+RESEED_INFLATION = 4.0
 GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
 NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covariance
 TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
@@ -118,6 +119,7 @@ class RadarSlam:
         self.counters = Counters()
         self.now = -math.inf
         self._pending: deque[Keyframe] = deque()
+        self._reseed: PoseEstimate | None = None
         self._held: list[Keyframe] = []  # waiting for the GNSS anchor
         self._anchored = not params.use_gnss
         self._local: dict[int, np.ndarray] = {}  # dead-reckoned poses while unanchored
@@ -156,6 +158,10 @@ class RadarSlam:
         self.now = max(self.now, t)
         return self.advance()
 
+    def reseed(self, prior: PoseEstimate) -> None:
+        """The next keyframe starts at `prior` (the EKF's pose after a fallback), as a prior."""
+        self._reseed = prior
+
     def advance(self, now: float | None = None) -> list[PoseEstimate]:
         """Finalise the keyframes the sensor streams have passed by `late_buffer_s`."""
         now = self.now if now is None else now
@@ -181,7 +187,16 @@ class RadarSlam:
             self._local[kf.index] = self._dead_reckoned(prev, kf)
             self._held.append(kf)
             return self._anchor()
-        return [self._commit(prev, kf, self._predicted(prev, kf))]
+        guess = self._predicted(prev, kf)
+        if self._reseed is not None and prev is not None:
+            prior, self._reseed = self._reseed, None
+            guess = np.array([prior.x, prior.y, prior.yaw])
+            # The EKF ran on the same gyro and wheels: inflate its covariance against counting
+            # them twice.
+            self.graph.add_pose_prior_covariance(
+                kf.index, tuple(guess), RESEED_INFLATION * prior.covariance
+            )
+        return [self._commit(prev, kf, guess)]
 
     def _commit(self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray) -> PoseEstimate:
         self.graph.insert_pose(kf.index, tuple(guess))

@@ -98,6 +98,7 @@ class SlamConfig(BaseModel):
 
     sensors: list[Sensor] = list(Sensor)
     mode: GraphMode = GraphMode.ONLINE
+    supervised: bool = True  # an EKF carries the pose when the graph's inputs degrade
     odometry_kernel: RobustKernel = RobustKernel.HUBER
     gnss_kernel: RobustKernel = RobustKernel.CAUCHY
     landmark_kernel: RobustKernel = RobustKernel.CAUCHY

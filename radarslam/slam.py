@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from radarslam.landmarks import LandmarkExtractor
 from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
 from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
+from radarslam.supervision import SupervisionRig
 from radarslam.trajectory import Trajectory2D
 from radarslam.types import (
     FixStatus,
@@ -41,6 +42,7 @@ from radarslam.types import (
 )
 from sim.geodesy import Datum, geodetic_to_enu
 
+MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
 # Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
 STREAM_KINDS = {
     Sensor.RADAR: ("PolarScan",),
@@ -203,12 +205,14 @@ def _relative(origin: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 class SlamRun:
-    """One dataset through the front-ends and the back-end, record by record."""
+    """One dataset through the front-ends, the back-end and (by default) the supervisor."""
 
     def __init__(self, cfg: SlamConfig, summary: DatasetSummary):
         self.cfg = cfg
         self.sensors = set(cfg.sensors)
         self.backend = RadarSlam(backend_params(cfg))
+        self.graph_alive = True
+        self.rig = SupervisionRig() if cfg.supervised else None
         self.gnss = GnssConverter(dataset_datum(summary), cfg.gnss_min_sigma)
         self.trees = LandmarkExtractor()
         self.has_odometer = Sensor.ODOMETER in available_sensors(summary)
@@ -218,42 +222,91 @@ class SlamRun:
         self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
         self.scans = 0
         self.last_scan_t = -math.inf
+        self.now = -math.inf
 
-    def push(self, record: object) -> list[PoseEstimate]:
+    def push(self, record: object) -> None:
+        t = getattr(record, "t", None)
+        self.now = max(self.now, t) if isinstance(t, float) else self.now
+        if isinstance(record, PolarScan):
+            self._scan(record)
+        else:
+            self._sample(record)
+            self._graph(self.backend.advance)
+        if self.rig is not None:
+            self.rig.tick(self.now)
+
+    def _sample(self, record: object) -> None:
+        rig, sensors = self.rig, self.sensors
         if isinstance(record, GyroSample):
             self.backend.add_gyro(record)
+            if rig is not None and Sensor.GYRO in sensors:
+                rig.gyro(record)
         elif isinstance(record, OdometerSample):
             self.backend.add_odometer(record)
+            if rig is not None and Sensor.ODOMETER in sensors:
+                rig.odometer(record)
         elif isinstance(record, GnssFix):
-            position = self.gnss.convert(record)
-            if position is not None:
-                self.backend.add_gnss(position)
+            self._gnss(record)
         elif isinstance(record, GroundTruthPose):
             self.truth.poses.append(record)
         elif isinstance(record, SceneTruth):
             self.truth.scene = record
-        elif isinstance(record, PolarScan):
-            return self._scan(record)
-        if not isinstance(record, PolarScan):
-            self.trees.velocity.update(record)
-        return self._track(self.backend.advance())
+        self.trees.velocity.update(record)
 
-    def _scan(self, scan: PolarScan) -> list[PoseEstimate]:
+    def _gnss(self, fix: GnssFix) -> None:
+        position = self.gnss.convert(fix)
+        if position is not None:
+            self.backend.add_gnss(position)
+        if self.rig is not None and Sensor.GNSS in self.sensors:
+            enu = None if position is None else (position.east, position.north, position.covariance)
+            self.rig.gnss(fix, enu)
+
+    def _scan(self, scan: PolarScan) -> None:
         if scan.t <= self.last_scan_t:
             raise DatasetError(
                 f"scan {self.scans + 1} at t={scan.t:.6f} s is not after the previous one"
             )
-        self.last_scan_t = scan.t
         self.scans += 1
-        if self.odometry is None:
-            params = params_for(scan, RotationMethod.RADON, self.cfg.deskew)
-            self.odometry = RadarOdometry(params)
-        rel = self.odometry.process(scan)
+        rel = self._radar_pair(scan)
+        self.last_scan_t = scan.t
         trees = None
         if Sensor.LANDMARKS in self.sensors:
             trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
-        self.last_radar = rel if rel is not None and rel.valid else self.last_radar
-        return self._track(self.backend.add_scan(scan.t, rel, trees))
+        if self.rig is not None:
+            self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None)
+            prior = self.rig.prior_for_graph()
+            if prior is not None:
+                self.backend.reseed(prior)
+        self._graph(lambda: self.backend.add_scan(scan.t, rel, trees))
+
+    def _radar_pair(self, scan: PolarScan) -> RelativePose | None:
+        """The front-end's pair; one that spans a radar gap is not trusted."""
+        if self.odometry is None:
+            self.odometry = RadarOdometry(params_for(scan, RotationMethod.RADON, self.cfg.deskew))
+        rel = self.odometry.process(scan)
+        period = self.rig.scan_period if self.rig is not None else None
+        if rel is not None and period and rel.t1 - rel.t0 > MAX_PAIR_PERIODS * period:
+            rel = replace(rel, valid=False)
+        if rel is not None and rel.valid:
+            self.last_radar = rel
+        return rel
+
+    def _graph(self, step: Callable[[], list[PoseEstimate]]) -> None:
+        """One back-end step; a failing solve hands the pose to the EKF for the rest of the run."""
+        if not self.graph_alive:
+            return
+        try:
+            estimates = step()
+        except RuntimeError:
+            if self.rig is None:
+                raise
+            self.graph_alive = False
+            self.rig.graph_failed()
+            return
+        if self.rig is not None:
+            self.rig.graph(estimates)
+        for est in estimates:
+            self.live.add(est, self.truth.at(est.t))
 
     def _radar_velocity(self) -> tuple[float, float, float]:
         rel = self.last_radar
@@ -262,30 +315,40 @@ class SlamRun:
         dt = rel.t1 - rel.t0
         return (rel.dx / dt, rel.dy / dt, rel.dyaw / dt)
 
-    def finish(self) -> list[PoseEstimate]:
-        return self._track(self.backend.finish())
+    def finish(self) -> None:
+        self._graph(self.backend.finish)
 
-    def _track(self, estimates: list[PoseEstimate]) -> list[PoseEstimate]:
-        for est in estimates:
-            self.live.add(est, self.truth.at(est.t))
-        return estimates
+    def output(self) -> tuple[list[PoseEstimate], list[str]]:
+        """The poses the vehicle got and, supervised, the mode of each."""
+        if self.rig is None:
+            return list(self.backend.estimates), []
+        return [o.pose for o in self.rig.outputs], [o.mode.value for o in self.rig.outputs]
 
     def outcome(self, seconds: float, partial: bool) -> SlamOutcome:
         b = self.backend
-        estimates = list(b.estimates)
-        times, poses = b.smoothed() if estimates else (np.zeros(0), np.zeros((0, 3)))
+        estimates, modes = self.output()
+        times, poses = b.smoothed() if b.estimates else (np.zeros(0), np.zeros((0, 3)))
         smoothed = Trajectory2D(times, poses[:, 0], poses[:, 1], poses[:, 2])
         ids, xy, sightings = b.landmark_map()
         trees = TreeMap(ids, xy, b.landmark_covariances(ids), sightings)
-        counters = counters_dict(b.counters, self.gnss.counters)
-        counters |= {"gyro_late": b.gyro.dropped, "odometer_late": b.odometer.dropped}
-        outcome = SlamOutcome(estimates, smoothed, trees, counters, self.scans, seconds, partial)
+        outcome = SlamOutcome(
+            estimates, smoothed, trees, self._counters(), self.scans, seconds, partial,
+            modes=modes, events=list(self.rig.events) if self.rig else [],
+            graph_estimates=list(b.estimates),
+        )  # fmt: skip
         gt = self._ground_truth()
-        if gt is not None and len(estimates) >= 2:
+        if gt is not None and len(estimates) >= 2 and len(b.estimates) >= 2:
             outcome.metrics = slam_metrics(
                 outcome, gt, self.truth.scene, b.associations, b.observed
             )
         return outcome
+
+    def _counters(self) -> dict[str, int]:
+        b = self.backend
+        counters = counters_dict(b.counters, self.gnss.counters)
+        counters |= {"gyro_late": b.gyro.dropped, "odometer_late": b.odometer.dropped}
+        counters["graph_failed"] = int(not self.graph_alive)
+        return counters
 
     def _ground_truth(self) -> Trajectory2D | None:
         if len(self.truth.poses) < 2:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,9 @@ class SlamOutcome:
     seconds: float
     partial: bool
     metrics: dict | None = None
+    modes: list[str] = field(default_factory=list)  # supervised: the mode of each output pose
+    events: list = field(default_factory=list)  # supervised: health transitions
+    graph_estimates: list[PoseEstimate] = field(default_factory=list)  # the graph's own output
 
 
 def trajectory_of(estimates: list[PoseEstimate]) -> Trajectory2D:
@@ -126,6 +129,10 @@ def _association_metrics(
 def write_outputs(folder: Path, outcome: SlamOutcome, cfg: SlamConfig, dataset: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     write_tum(folder / "trajectory.tum", trajectory_of(outcome.estimates))
+    if outcome.modes:
+        write_modes(folder / "modes.csv", outcome)
+        write_events(folder / "health_events.csv", outcome.events)
+        write_tum(folder / "trajectory_graph.tum", trajectory_of(outcome.graph_estimates))
     if cfg.mode.value == "online":
         write_tum(folder / "trajectory_smoothed.tum", outcome.smoothed)
     write_tree_map(folder / "landmarks.csv", outcome.trees)
@@ -134,6 +141,22 @@ def write_outputs(folder: Path, outcome: SlamOutcome, cfg: SlamConfig, dataset: 
     if outcome.metrics is not None:
         (folder / "metrics.json").write_text(json.dumps(outcome.metrics, indent=2))
     (folder / "summary.txt").write_text(format_summary(outcome, cfg, dataset) + "\n")
+
+
+def write_modes(path: Path, outcome: SlamOutcome) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "mode"])
+        for est, mode in zip(outcome.estimates, outcome.modes, strict=True):
+            w.writerow([f"{est.t:.6f}", mode])
+
+
+def write_events(path: Path, events: list) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "sensor", "from", "to", "reason"])
+        for e in events:
+            w.writerow([f"{e.t:.6f}", e.sensor, e.old_state, e.new_state, e.reason])
 
 
 def write_tree_map(path: Path, trees: TreeMap) -> None:

@@ -37,6 +37,27 @@ def test_all_sensors_write_every_output_with_metrics(orchard_bag, tmp_path, caps
     assert metrics["association_precision"] > 0.95
     assert metrics["map_rmse"] < 0.2
     assert "complete" in (out / "summary.txt").read_text()
+    modes = (out / "modes.csv").read_text().splitlines()
+    assert len(modes) == 26 and modes[0] == "t,mode" and modes[1].endswith("GRAPH")
+
+
+def test_radar_blackout_hands_the_pose_to_the_ekf_and_back(tmp_path, capsys):
+    bag = tmp_path / "bag"
+    cfg = SimulationConfig(scenario=ScenarioName.ORCHARD, seed=3, duration=40.0,
+                           faults="radar_blackout@15-25")  # fmt: skip
+    simulate(cfg, bag)
+    out = tmp_path / "run"
+    code, _, _ = run(capsys, "slam", bag, "--out", out, "--sensors", "radar,gyro,odometer,gnss")
+    assert code == 0
+    rows = [line.split(",") for line in (out / "modes.csv").read_text().splitlines()[1:]]
+    t = np.array([float(r[0]) for r in rows])
+    modes = np.array([r[1] for r in rows])
+    inside = (t > 18) & (t < 25)
+    assert inside.sum() >= 5 and set(modes[inside]) <= {"EKF", "DEAD_RECKONING"}
+    assert modes[-1] == "GRAPH" and modes[0] == "GRAPH"
+    events = (out / "health_events.csv").read_text()
+    assert "radar,ok,failed" in events
+    assert json.loads((out / "metrics.json").read_text())["ate_rmse"] < 1.0
 
 
 def test_radar_only_and_batch_mode(orchard_bag, tmp_path, capsys):
