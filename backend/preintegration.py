@@ -28,6 +28,7 @@ import numpy as np
 from radarslam.types import GyroSample, OdometerSample
 
 DEFAULT_MAX_GAP_S = 0.1  # 10 missing gyro samples at 100 Hz, 5 odometer samples at 50 Hz
+PATH_STEP_S = 0.05  # integration step of `wheel_path`
 DEFAULT_BUFFER_S = 0.5  # how late a sample may arrive behind the newest one and still be used
 
 
@@ -204,3 +205,23 @@ class StreamBuffer(Generic[S]):
         first = max(bisect.bisect_right(self._times, t0) - 1, 0)
         last = bisect.bisect_left(self._times, t1) + 1
         return self._samples[first:last]
+
+
+def wheel_path(
+    gyro: Sequence[GyroSample], odometer: Sequence[OdometerSample], t0: float, t1: float
+) -> np.ndarray:
+    """Relative pose (dx, dy, dyaw) of t1 in the frame of t0, driven along the wheels' path.
+
+    The heading follows the integrated yaw rate, the distance the interpolated odometer; unlike
+    a single arc this holds for any path (a straight drive, then a U-turn).
+    """
+    steps = np.linspace(t0, t1, max(2, int(np.ceil((t1 - t0) / PATH_STEP_S)) + 1))
+    g_t = np.array([s.t for s in gyro])
+    rate = np.interp(steps, g_t, np.array([s.yaw_rate for s in gyro]))
+    o_t = np.array([s.t for s in odometer])
+    dist = np.interp(steps, o_t, np.array([s.distance for s in odometer]))
+    dt = np.diff(steps)
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * dt)])
+    mid = 0.5 * (yaw[1:] + yaw[:-1])
+    ds = np.diff(dist)
+    return np.array([np.sum(ds * np.cos(mid)), np.sum(ds * np.sin(mid)), yaw[-1]])

@@ -21,7 +21,13 @@ import numpy as np
 
 from backend.association import AssociationParams, DataAssociator, LandmarkMap
 from backend.graph import Kernel, Mode, PoseGraph
-from backend.preintegration import SampleGapError, StreamBuffer, distance_between, integrate_yaw
+from backend.preintegration import (
+    SampleGapError,
+    StreamBuffer,
+    distance_between,
+    integrate_yaw,
+    wheel_path,
+)
 from radarslam.types import (
     GyroSample,
     LandmarkObservations,
@@ -50,6 +56,8 @@ RANSAC_TRIALS = 100
 SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the heading
 RESEED_INFLATION = 4.0
 GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
+MAX_FIX_AGE = 1.5  # s: older fixes are not attached to a keyframe
+GNSS_RELOCK = 20  # consecutive rejected fixes after which they are taken again (robustly)
 NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covariance
 TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
 ANCHOR_RESIDUAL_SIGMA = 1.0  # m: dead reckoning error allowed in the anchor fit's gate
@@ -125,6 +133,7 @@ class RadarSlam:
         self._local: dict[int, np.ndarray] = {}  # dead-reckoned poses while unanchored
         self._fixes: deque[GnssPosition] = deque()
         self._gnss_covs: deque[np.ndarray] = deque(maxlen=NOMINAL_GNSS_FIXES)
+        self._gnss_rejected_in_a_row = 0
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
         self._landmark_sightings: dict[int, int] = {}
@@ -249,6 +258,9 @@ class RadarSlam:
         turn = dyaw[0] if dyaw is not None else float(prev.motion[2])
         if distance is None:
             return np.array([prev.motion[0], prev.motion[1], turn])
+        if dyaw is not None:
+            gyro, wheels = self.gyro.window(prev.t, kf.t), self.odometer.window(prev.t, kf.t)
+            return wheel_path(gyro, wheels, prev.t, kf.t)
         return np.array([distance[0] * math.cos(turn / 2), distance[0] * math.sin(turn / 2), turn])
 
     def _add_motion_factors(self, prev: Keyframe, kf: Keyframe) -> None:
@@ -293,8 +305,11 @@ class RadarSlam:
         """Without radar, the wheels and gyro give the whole relative pose: distance along the
         chord, a small lateral slip, and the yaw; a range factor alone would leave the heading
         of the step free."""
-        lateral = LATERAL_SLIP * distance[0] + LATERAL_SIGMA
         yaw_var = dyaw[1] if dyaw is not None else WEAK_MOTION_SIGMAS[2] ** 2
+        # Sideways: slip, plus the heading error swinging the path (half the distance, on average).
+        lateral = (
+            LATERAL_SLIP * distance[0] + LATERAL_SIGMA + 0.5 * math.sqrt(yaw_var) * distance[0]
+        )
         cov = np.diag([distance[1], lateral**2, yaw_var])
         self.graph.add_odometry(i, j, tuple(kf.motion), cov, self.p.odometry_kernel)
 
@@ -328,7 +343,8 @@ class RadarSlam:
         interval = kf.t - prev.t if prev is not None else self.p.late_buffer_s
         while self._fixes and self._fixes[0].t <= kf.t + 0.5 * interval:
             fix = self._fixes.popleft()
-            start = prev.t if prev is not None else kf.t - interval
+            # After a radar gap, fixes from long before this keyframe cannot be moved to it.
+            start = max(prev.t if prev is not None else -math.inf, kf.t - MAX_FIX_AGE)
             if self.p.use_gnss and fix.t > start:
                 kf.fixes.append(fix)
             elif self.p.use_gnss:
@@ -344,9 +360,13 @@ class RadarSlam:
                 [fix.east + shift * math.cos(heading), fix.north + shift * math.sin(heading)]
             )
             shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
-            if not self._gnss_consistent(east_north, guess, pose_cov + _pad(shift_cov)):
+            consistent = self._gnss_consistent(east_north, guess, pose_cov + _pad(shift_cov))
+            if not consistent and self._gnss_rejected_in_a_row < GNSS_RELOCK:
+                self._gnss_rejected_in_a_row += 1
                 self.counters.gnss_rejected += 1
                 continue
+            # A long run of rejections means the prediction, not the receiver, is off.
+            self._gnss_rejected_in_a_row = 0
             self.graph.add_gnss(
                 kf.index, tuple(east_north), fix.covariance + shift_cov, self.p.gnss_lever_arm,
                 self.p.gnss_kernel,

@@ -455,6 +455,19 @@ class FallbackEkf(ExtendedKalmanFilter):
             t, float(self.x[IX]), float(self.x[IY]), float(self.x[IYAW]), self.P[POSE, POSE].copy()
         )
 
+    def pose_at(self, t: float) -> PoseEstimate | None:
+        """The pose at a recent past time t (within max_lag), from the filter's own motion since.
+
+        The covariance is the current one (the uncertainty of the step back is not removed).
+        """
+        motion = self._chain.since(t) if self.t is not None else None
+        if motion is None:
+            return None
+        back = compose(self.x[POSE], inverse(motion))
+        return PoseEstimate(
+            t, float(back[0]), float(back[1]), float(back[2]), self.P[POSE, POSE].copy()
+        )
+
     def nees(self, truth: Sequence[float]) -> float:
         """NEES of the current pose against a true (x, y, yaw)."""
         return pose_nees(self.pose(), truth)

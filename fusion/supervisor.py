@@ -75,13 +75,16 @@ class Supervisor:
         recent = [r for r in history if r.accepted]
         return bool(recent) and t - recent[-1].t <= GNSS_RECENT_S
 
-    def prior_for_graph(self) -> PoseEstimate | None:
-        """Once the radar is back after a fallback: the EKF pose to re-seed the graph with."""
+    def prior_for_graph(self, t: float) -> PoseEstimate | None:
+        """Once the radar is back after a fallback: the EKF pose at keyframe time t to re-seed
+        the graph with."""
         if not self._needs_prior or not self.radar_ok() or self.graph_failed:
             return None
-        self._needs_prior = False
-        self.handbacks += 1
-        return self.ekf.pose()
+        prior = self.ekf.pose_at(t)
+        if prior is not None:
+            self._needs_prior = False
+            self.handbacks += 1
+        return prior
 
     def _diverged(self, est: PoseEstimate) -> bool:
         """The graph's new pose is far off the EKF's prediction for the same time."""

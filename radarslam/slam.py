@@ -217,7 +217,9 @@ class SlamRun:
         self.trees = LandmarkExtractor()
         self.has_odometer = Sensor.ODOMETER in available_sensors(summary)
         self.odometry: RadarOdometry | None = None
-        self.last_radar: RelativePose | None = None
+        self.last_radar: RelativePose | None = None  # the latest valid pair
+        self.last_pair: RelativePose | None = None  # the latest scan's pair, valid or not
+        self.last_gnss: GnssPosition | None = None  # the latest fix in ENU
         self.truth = Truth()
         self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
         self.scans = 0
@@ -254,7 +256,7 @@ class SlamRun:
         self.trees.velocity.update(record)
 
     def _gnss(self, fix: GnssFix) -> None:
-        position = self.gnss.convert(fix)
+        position = self.last_gnss = self.gnss.convert(fix)
         if position is not None:
             self.backend.add_gnss(position)
         if self.rig is not None and Sensor.GNSS in self.sensors:
@@ -267,14 +269,14 @@ class SlamRun:
                 f"scan {self.scans + 1} at t={scan.t:.6f} s is not after the previous one"
             )
         self.scans += 1
-        rel = self._radar_pair(scan)
+        rel = self.last_pair = self._radar_pair(scan)
         self.last_scan_t = scan.t
         trees = None
         if Sensor.LANDMARKS in self.sensors:
             trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
         if self.rig is not None:
             self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None)
-            prior = self.rig.prior_for_graph()
+            prior = self.rig.prior_for_graph(scan.t)
             if prior is not None:
                 self.backend.reseed(prior)
         self._graph(lambda: self.backend.add_scan(scan.t, rel, trees))
@@ -336,7 +338,7 @@ class SlamRun:
             modes=modes, events=list(self.rig.events) if self.rig else [],
             graph_estimates=list(b.estimates),
         )  # fmt: skip
-        gt = self._ground_truth()
+        gt = self.ground_truth()
         if gt is not None and len(estimates) >= 2 and len(b.estimates) >= 2:
             outcome.metrics = slam_metrics(
                 outcome, gt, self.truth.scene, b.associations, b.observed
@@ -350,7 +352,7 @@ class SlamRun:
         counters["graph_failed"] = int(not self.graph_alive)
         return counters
 
-    def _ground_truth(self) -> Trajectory2D | None:
+    def ground_truth(self) -> Trajectory2D | None:
         if len(self.truth.poses) < 2:
             return None
         g = np.array([[p.t, p.x, p.y, p.yaw] for p in self.truth.poses])

@@ -98,8 +98,8 @@ class SupervisionRig:
     def graph_failed(self) -> None:
         self.supervisor.graph_failed = True
 
-    def prior_for_graph(self) -> PoseEstimate | None:
-        return self.supervisor.prior_for_graph()
+    def prior_for_graph(self, t: float) -> PoseEstimate | None:
+        return self.supervisor.prior_for_graph(t)
 
     def _report(self, sensor: EkfSensor, t: float) -> None:
         """The innovation of the update just made (accepted or gated out) to the monitor."""
