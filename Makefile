@@ -10,11 +10,11 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,dask]'
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/radarslam demo --out demo-output
+	$(BIN)/radarslam demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
@@ -27,6 +27,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/frontend.py
 	$(BIN)/python benchmarks/odometry.py
 	$(BIN)/python benchmarks/landmarks.py
+	$(BIN)/python benchmarks/backend.py
+	$(BIN)/python benchmarks/slam.py
+	$(BIN)/python benchmarks/dropout.py
 
 clean:
-	rm -rf $(VENV) demo-output
+	rm -rf $(VENV) radarslam-demo

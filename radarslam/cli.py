@@ -16,6 +16,9 @@ import typer
 from frontend.postprocess import Mode
 from frontend.rotation import RotationMethod
 from radarslam.config import GraphMode, RadarKind, Sensor, SlamConfig
+from radarslam.dropout import DEFAULT_DURATION as DROPOUT_DURATION
+from radarslam.dropout import ESTIMATORS as DROPOUT_ESTIMATORS
+from radarslam.dropout import FAULTS_HELP as DROPOUT_FAULTS_HELP
 from radarslam.errors import ConfigError, RadarSlamError
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
@@ -179,6 +182,19 @@ def landmarks(
         typer.echo(scores_json(result) if json else format_scores(result))
 
 
+@contextmanager
+def rerun_sink(target: str | None, name: str) -> Iterator:
+    """The `--rerun` sink (a do-nothing one without the option); closed when the block ends."""
+    from viz.rerun_log import make_sink
+
+    try:
+        sink = make_sink(target, recording_name=name)
+    except ValueError as exc:
+        raise ConfigError(f"--rerun: {exc}") from None
+    with sink:
+        yield sink
+
+
 def parse_sensors(text: str) -> list[Sensor]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     known = [s.value for s in Sensor]
@@ -197,6 +213,9 @@ def slam(
         str, typer.Option(help="streams to fuse, comma-separated")
     ] = "radar,landmarks,gyro,odometer,gnss",
     mode: GraphMode = GraphMode.ONLINE,
+    rerun: Annotated[
+        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
+    ] = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """SLAM: radar odometry, trees, gyro, odometer and GNSS in a GTSAM factor graph."""
@@ -208,8 +227,11 @@ def slam(
     cfg = SlamConfig(sensors=parse_sensors(sensors), mode=mode)
     check_output(out, force)
     open_dataset(path)
-    with progress_bar("slam", unit="scans") as update:
-        outcome = run_slam(path, out, cfg, update, force)
+    with (
+        rerun_sink(rerun, f"slam {path.name}") as sink,
+        progress_bar("slam", unit="scans") as update,
+    ):
+        outcome = run_slam(path, out, cfg, update, force, sink)
     typer.echo(format_summary(outcome, cfg, path))
     typer.echo(f"wrote {out}/")
     if outcome.partial:
@@ -236,15 +258,51 @@ def evaluate(
 
 
 @app.command()
+def dropout(
+    scenario: Annotated[ScenarioName, typer.Argument(help="scene and motion preset")],
+    out: Annotated[Path, typer.Option("--out", help="folder for runs, report and figures")],
+    faults: Annotated[str, typer.Option(help=DROPOUT_FAULTS_HELP)] = "all",
+    seeds: Annotated[int, typer.Option(min=1, help="seeds 0..N-1 per fault scenario")] = 10,
+    workers: Annotated[int, typer.Option(min=1, help="local worker processes")] = 2,
+    duration: Annotated[float, typer.Option(help="seconds per run")] = DROPOUT_DURATION,
+    estimators: Annotated[
+        str | None,
+        typer.Option(help="comma-separated subset of: " + ", ".join(DROPOUT_ESTIMATORS)),
+    ] = None,
+    executor: Annotated[
+        str | None,
+        typer.Option(help="dask://HOST:PORT: run on that dask scheduler (the dask extra)"),
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="skip the units already finished in --out")] = False,
+    force: Annotated[bool, typer.Option(help="discard an earlier sweep in --out")] = False,
+) -> None:
+    """Fault-scenario sweep: simulate each scenario and seed once, run every estimator on it,
+    report errors, fault-detection latency and time per mode (report.md, report.json, figures)."""
+    from radarslam.dropout import plan_sweep, run_sweep
+
+    plan = plan_sweep(
+        scenario, out, faults, seeds, duration, estimators, workers, executor, resume, force
+    )
+    with progress_bar(f"dropout {scenario.value}", unit="runs") as update:
+        result = run_sweep(plan, update)
+    resumed = f", {result.resumed} resumed" if result.resumed else ""
+    typer.echo(f"{result.units} units ({len(plan.estimators)} estimators each{resumed})")
+    if result.failed:
+        typer.echo(f"{result.failed} estimator runs failed (see {out / 'report.md'})")
+    typer.echo(f"wrote {result.report} and {out / 'report.md'}")
+
+
+@app.command()
 def demo(
     out: Annotated[Path, typer.Option("--out", help="folder for the demo outputs")] = Path(
         "radarslam-demo"
     ),
 ) -> None:
-    """Run the built-in example: simulate an orchard with a GNSS outage, summarise it, plot it."""
+    """The built-in example: simulate 5 minutes of orchard with a GNSS outage, run the supervised
+    SLAM with a Rerun recording, and compare every estimator against the ground truth."""
     from radarslam.demo import run_demo
 
-    with progress_bar("demo: simulate orchard") as update:
+    with progress_bar("demo", unit="scans") as update:
         lines = run_demo(out, update)
     for line in lines:
         typer.echo(line)

@@ -1,48 +1,67 @@
-"""`radarslam demo`: the built-in example, run end to end on an embedded default scenario.
+"""`radarslam demo`: the main job end to end on an embedded default, with nothing to download.
 
-Until the SLAM back-end lands, the demo runs simulate -> info -> quick-look -> radar odometry ->
-evaluation against the simulator's ground truth.
+It simulates a 5-minute orchard run (K2Pi-like radar, gyro, odometer and GNSS with a one-minute
+outage), runs the supervised SLAM with a Rerun recording and figures, compares every estimator
+against the ground truth, and prints a short table.
 """
 
 from __future__ import annotations
 
+import math
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
-from frontend.postprocess import Mode
-from frontend.rotation import RotationMethod
-from radarslam.config import SimulationConfig
-from radarslam.datasets import open_dataset
-from radarslam.evaluation import evaluate, format_evaluation
-from radarslam.odometry import run_odometry
-from radarslam.quicklook import quicklook_from_dataset
-from radarslam.report import format_summary
-from radarslam.simulation import Progress, simulate
+import numpy as np
+
+from radarslam.config import SimulationConfig, SlamConfig
+from radarslam.estimators import ESTIMATORS, run_estimators
+from radarslam.simulation import simulate
+from radarslam.slam import run_slam
 from sim.scenarios import ScenarioName
+from viz.rerun_log import make_sink
 
 DEMO_CONFIG = SimulationConfig(
-    scenario=ScenarioName.ORCHARD, seed=0, duration=120.0, faults="gnss_outage@40-80"
+    scenario=ScenarioName.ORCHARD, seed=0, duration=300.0, faults="gnss_outage@120-180"
 )
 
 
-def run_demo(out: Path, progress: Progress | None = None) -> list[str]:
+def run_demo(out: Path, progress: Callable[..., None] | None = None) -> list[str]:
     """The demo owns `out` and replaces its own earlier outputs."""
     out.mkdir(parents=True, exist_ok=True)
-    bag = out / "orchard"
-    simulate(DEMO_CONFIG, bag, force=True, progress=progress)
-    reader = open_dataset(bag)
-    summary = format_summary(reader.summary())
-    (out / "info.txt").write_text(summary + "\n")
-    figure = quicklook_from_dataset(reader, out / "quicklook.png")
-    run_odometry(bag, out / "odometry.tum", RotationMethod.RADON, Mode.OFFLINE, progress)
-    report = format_evaluation(evaluate(out / "odometry.tum", bag))
-    (out / "evaluation.txt").write_text(report + "\n")
-    outputs = (bag, out / "info.txt", figure, out / "odometry.tum", out / "evaluation.txt")
-    written = ", ".join(str(p) for p in outputs)
+    bag, slam_dir, rrd = out / "orchard", out / "slam", out / "demo.rrd"
+    simulate(DEMO_CONFIG, bag, force=True, progress=_stage(progress, "simulate"))
+    with make_sink(rrd, recording_name="radarslam demo") as sink:
+        outcome = run_slam(bag, slam_dir, SlamConfig(), _stage(progress, "slam"), True, sink)
+    runs = run_estimators(bag, ESTIMATORS)
+    shutil.copy(slam_dir / "trajectory.png", out / "trajectory.png")
+    per_scan_ms = 1e3 * outcome.seconds / max(outcome.scans, 1)
     return [
-        summary,
+        *_table(runs),
         "",
-        "radar odometry against ground truth:",
-        report,
-        "",
-        f"wrote {written}",
+        f"supervised SLAM: {outcome.scans} scans, {per_scan_ms:.0f} ms per scan "
+        f"({outcome.scans / max(outcome.seconds, 1e-9):.1f} scans/s on one core)",
+        f"wrote {bag} (the simulated bag), {slam_dir}/ (trajectory, trees, metrics, figures)"
+        f" and {rrd}",
+        f"open the recording with:  rerun {rrd}",
     ]
+
+
+def _table(runs: dict) -> list[str]:
+    lines = [f"{'estimator':16s} {'ATE m':>7s} {'max m':>7s} {'final m':>8s}"]
+    for name, run in runs.items():
+        err = run.error
+        ate = math.sqrt(float(np.mean(err**2)))
+        lines.append(f"{name:16s} {ate:7.2f} {err.max():7.2f} {err[-1]:8.2f}")
+    return lines
+
+
+def _stage(progress: Callable[..., None] | None, name: str) -> Callable[..., None] | None:
+    """The progress callback with the stage's name in front of its text."""
+    if progress is None:
+        return None
+
+    def update(done: int, total: int, text: str = "") -> None:
+        progress(done, total, f"{name} {text}".strip())
+
+    return update

@@ -37,10 +37,17 @@ import os
 import re
 import shutil
 import time
+import traceback
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import BrokenExecutor, Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import (
+    BrokenExecutor,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    as_completed,
+)
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,14 +63,15 @@ DEFAULT_DURATION = 300.0  # s: the 5-minute orchard run
 ONSET = 1.0 / 3.0  # fraction of the run at which the faults start
 LATEST_END = 0.9  # fraction of the run by which every window has ended
 RETRIES = 2  # submissions of a unit after its first, when its worker is lost
-FREE_RESUBMITS = 5  # resubmissions of a unit that had not started when its pool broke
 TIME_STEP = 0.01  # s: resolution of the generated fault windows
+TRACEBACK_FRAMES = 6  # innermost frames kept in a unit's file for a failed step
 
 SWEEP_FILE = "sweep.json"
 RUNS_DIR = "runs"
 WORK_DIR = "work"
 CUSTOM_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 DASK_PREFIX = "dask://"
+DASK_CONNECT_TIMEOUT = "10s"
 
 
 class EstimatorRunLike(Protocol):
@@ -110,10 +118,11 @@ def _gnss_multipath(duration: float) -> str:
     """Jumps of 10-50 m lasting 5 s, spread over the middle of the run."""
     first, last = duration * ONSET, duration * (LATEST_END - 0.1)
     step = (last - first) / len(MULTIPATH_JUMPS_M)
+    length = min(MULTIPATH_LENGTH_S, step / 2)  # jumps never overlap
     tokens = []
     for k, jump in enumerate(MULTIPATH_JUMPS_M):
         start = first + k * step
-        end = min(start + MULTIPATH_LENGTH_S, duration * LATEST_END)
+        end = start + length
         tokens.append(_token(FaultKind.GNSS_MULTIPATH, start, end, jump))
     return ",".join(tokens)
 
@@ -203,7 +212,7 @@ LIBRARY: dict[str, LibraryEntry] = {
 FAULTS_HELP = (
     "fault scenarios: groups separated by ';'. A group is 'all' or library names separated by "
     f"commas ({', '.join(LIBRARY)}), or one custom scenario in the simulate --faults syntax, "
-    "optionally named NAME=SPEC, e.g. 'clean,gnss_multipath;mud=odometer_slip@60-90:0.5'"
+    "optionally named NAME=SPEC. Example: 'clean,gnss_multipath; mud=odometer_slip@60-90:0.5'"
 )
 
 
@@ -214,20 +223,26 @@ class FaultScenario:
     faults: tuple[Fault, ...]
 
 
+def _written_window(token: str) -> tuple[float, float | None] | None:
+    """(start, end) as written in a fault token (end None: open-ended); None if unreadable."""
+    window = token.partition("@")[2].partition(":")[0]
+    start, dash, end = window.partition("-")
+    try:
+        return float(start), float(end) if dash else None
+    except ValueError:
+        return None  # parse_faults names the problem
+
+
 def check_spec(name: str, spec: str, duration: float) -> tuple[Fault, ...]:
     """Parse `spec` and insist that every window lies inside [0, duration]."""
+    for token in (t.strip() for t in spec.split(",") if t.strip()):
+        start, end = _written_window(token) or (0.0, None)
+        if start >= duration or (end is not None and end > duration + 1e-9):
+            raise ConfigError(f"--faults {name}: '{token}' lies outside the run (0-{duration:g} s)")
     try:
-        faults = parse_faults(spec, duration)
-        raw = parse_faults(spec, math.inf)  # the ends as written (parse_faults clips them)
+        return tuple(parse_faults(spec, duration))
     except FaultSpecError as exc:
         raise ConfigError(f"--faults {name}: {exc}") from None
-    for fault in raw:
-        if math.isfinite(fault.end) and fault.end > duration + 1e-9:
-            raise ConfigError(
-                f"--faults {name}: {fault.kind.value}@{fault.start:g}-{fault.end:g} ends after "
-                f"the run ({duration:g} s)"
-            )
-    return tuple(faults)
 
 
 def library_scenario(name: str, duration: float) -> FaultScenario:
@@ -290,6 +305,10 @@ def parse_estimators(text: str | None) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+def dask_available() -> bool:
+    return importlib.util.find_spec("distributed") is not None
+
+
 def parse_executor(text: str | None) -> str | None:
     """None for local worker processes, else the dask scheduler address (tcp://HOST:PORT)."""
     if not text:
@@ -297,7 +316,7 @@ def parse_executor(text: str | None) -> str | None:
     host, colon, port = text.removeprefix(DASK_PREFIX).rpartition(":")
     if not text.startswith(DASK_PREFIX) or not colon or not host or not port.isdigit():
         raise ConfigError(f"--executor: expected dask://HOST:PORT, got '{text}'")
-    if importlib.util.find_spec("distributed") is None:
+    if not dask_available():
         raise ConfigError(
             f"--executor {text}: dask is not installed (pip install 'radarslam[dask]')"
         )
@@ -448,26 +467,34 @@ def describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _estimate_all(bag: Path, names: Sequence[str]) -> dict[str, EstimatorRunLike | str]:
-    """Runs by estimator, or the error text; a failing call is repeated per estimator."""
+def failure(exc: BaseException) -> dict[str, str]:
+    """A failed step as recorded in a unit's file: one line, plus the innermost frames."""
+    return {"error": describe(exc), "traceback": traceback.format_exc(limit=-TRACEBACK_FRAMES)}
+
+
+Failed = dict[str, str]
+
+
+def _estimate_all(bag: Path, names: Sequence[str]) -> dict[str, EstimatorRunLike | Failed]:
+    """Runs by estimator, or their failure; a failing call is repeated per estimator."""
     try:
         runs = estimate(bag, names)
     except Exception as exc:
         if len(names) == 1:
-            return {names[0]: describe(exc)}
+            return {names[0]: failure(exc)}
         return {n: r for name in names for n, r in _estimate_all(bag, [name]).items()}
-    return {n: runs.get(n, "no result returned") for n in names}
+    return {n: runs.get(n, {"error": "no result returned"}) for n in names}
 
 
-def _result(run: EstimatorRunLike | str, faults: list[dict[str, Any]]) -> dict[str, Any]:
+def _result(run: EstimatorRunLike | Failed, faults: list[dict[str, Any]]) -> dict[str, Any]:
     from radarslam.dropout_report import estimator_result
 
-    if isinstance(run, str):
-        return {"error": run}
+    if isinstance(run, dict):
+        return run
     try:
         return estimator_result(run, faults)
     except Exception as exc:  # malformed output of one estimator
-        return {"error": describe(exc)}
+        return failure(exc)
 
 
 def work_path(out: Path, unit: Unit) -> Path:
@@ -521,7 +548,7 @@ def run_unit(job: UnitJob) -> dict[str, Any]:
         record["estimate_s"] = time.perf_counter() - start - record["simulate_s"]
         record["results"] = {name: _result(run, record["faults"]) for name, run in runs.items()}
     except Exception as exc:
-        record["error"] = describe(exc)
+        record.update(failure(exc))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     write_atomic(run_path(job.out, unit), json.dumps(record))
@@ -566,7 +593,7 @@ def executors(plan: SweepPlan) -> Iterator[ExecutorFactory]:
     from distributed import Client
 
     try:
-        client = Client(plan.dask_address, timeout="10s")
+        client = Client(plan.dask_address, timeout=DASK_CONNECT_TIMEOUT)
     except (OSError, TimeoutError) as exc:
         raise RadarSlamError(
             f"cannot reach the dask scheduler {plan.dask_address}: {exc}"
@@ -588,7 +615,11 @@ def _prepare_out(plan: SweepPlan) -> None:
 
 
 class _Driver:
-    """Submits units, collects records, resubmits the units of lost workers."""
+    """Submits units, collects records, resubmits the units of lost workers.
+
+    A failed future counts as an attempt of its unit, except when a process pool broke before the
+    unit had started (its work folder absent) while another unit, which had, was charged.
+    """
 
     def __init__(self, plan: SweepPlan, progress: Progress | None) -> None:
         self.plan = plan
@@ -596,7 +627,6 @@ class _Driver:
         self.records: dict[Unit, dict[str, Any]] = {}
         self.lost: dict[Unit, str] = {}
         self.attempts: Counter[Unit] = Counter()
-        self.free: Counter[Unit] = Counter()
 
     def tick(self, text: str) -> None:
         if self.progress:
@@ -608,20 +638,24 @@ class _Driver:
             pending = self._round(pending, factory())
 
     def _round(self, units: list[Unit], executor: Executor) -> list[Unit]:
-        futures = {executor.submit(run_unit, self.plan.job(u)): u for u in units}
-        retry: list[Unit] = []
+        futures: dict[Future, Unit] = {}
+        unsent: list[Unit] = []
+        failures: list[tuple[Unit, Exception, bool]] = []
         try:
+            for i, unit in enumerate(units):
+                try:
+                    futures[executor.submit(run_unit, self.plan.job(unit))] = unit
+                except BrokenExecutor:  # a worker already died: the rest wait for the next pool
+                    unsent = units[i:]
+                    break
             for future in as_completed(futures):
                 unit = futures[future]
                 try:
                     record = future.result()
                 except Exception as exc:
-                    if self._again(unit, exc):
-                        retry.append(unit)
-                    else:
-                        self.lost[unit] = describe(exc)
-                else:
-                    self._keep(unit, record)
+                    failures.append((unit, exc, self._started(unit)))
+                    continue
+                self._keep(unit, record)
                 self.tick(unit.key)
         except BaseException:
             for future in futures:
@@ -629,17 +663,26 @@ class _Driver:
             executor.shutdown(wait=False)
             raise
         executor.shutdown(wait=True)
-        return retry
+        return unsent + self._retry(failures)
 
-    def _again(self, unit: Unit, exc: Exception) -> bool:
+    def _started(self, unit: Unit) -> bool:
         work = work_path(self.plan.out, unit)
         started = work.exists()
         shutil.rmtree(work, ignore_errors=True)
-        if isinstance(exc, BrokenExecutor) and not started:
-            self.free[unit] += 1
-            return self.free[unit] <= FREE_RESUBMITS
-        self.attempts[unit] += 1
-        return self.attempts[unit] <= self.plan.retries
+        return started
+
+    def _retry(self, failures: list[tuple[Unit, Exception, bool]]) -> list[Unit]:
+        someone_charged = any(started for _, _, started in failures)
+        again = []
+        for unit, exc, started in failures:
+            if started or not someone_charged or not isinstance(exc, BrokenExecutor):
+                self.attempts[unit] += 1
+                if self.attempts[unit] > self.plan.retries:
+                    self.lost[unit] = describe(exc)
+                    self.tick(unit.key)
+                    continue
+            again.append(unit)
+        return again
 
     def _keep(self, unit: Unit, record: dict[str, Any]) -> None:
         path = run_path(self.plan.out, unit)

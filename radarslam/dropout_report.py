@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -60,12 +61,17 @@ OK_STATE = "ok"
 SERIES_POINTS = 2000  # error samples kept per run for the figures
 TIME_EPS = 1e-6  # s
 FIGURES_DIR = "figures"
-FAULT_COLOURS = {
-    "gnss": "tab:blue",
-    "radar": "tab:red",
-    "gyro": "tab:green",
-    "odometer": "tab:brown",
+FAULT_COLOURS: dict[str, str] = {
+    FaultKind.GNSS_OUTAGE: "tab:blue",
+    FaultKind.GNSS_MULTIPATH: "tab:cyan",
+    FaultKind.RADAR_BLACKOUT: "tab:red",
+    FaultKind.RADAR_DEGRADED: "tab:pink",
+    FaultKind.GYRO_BIAS_STEP: "tab:green",
+    FaultKind.GYRO_DROPOUT: "tab:olive",
+    FaultKind.ODOMETER_SLIP: "tab:brown",
+    FaultKind.ODOMETER_DROPOUT: "tab:orange",
 }
+TITLE_WIDTH = 110  # characters per title line
 ERROR_FLOOR = 1e-3  # m: bottom of the log-scale error axis
 
 
@@ -254,6 +260,7 @@ def format_markdown(summary: dict, rows: list[dict[str, Any]]) -> str:
         ]
     lines += ["", "## Figures", ""]
     lines += [f"- [{name}]({path})" for name, path in summary["figures"].items()]
+    lines += [""] + [f"![{name}]({path})" for name, path in summary["figures"].items()]
     return "\n".join(lines) + "\n"
 
 
@@ -262,7 +269,7 @@ def format_markdown(summary: dict, rows: list[dict[str, Any]]) -> str:
 
 
 def _fault_colour(kind: str) -> str:
-    return FAULT_COLOURS.get(kind.split("_")[0], "tab:gray")
+    return FAULT_COLOURS.get(kind, "tab:gray")
 
 
 def scenario_figure(title: str, records: list[dict[str, Any]], estimators: Sequence[str], path):
@@ -281,6 +288,7 @@ def scenario_figure(title: str, records: list[dict[str, Any]], estimators: Seque
         ax.axvspan(f["start"], f["end"], color=_fault_colour(f["kind"]), alpha=0.12, label=label)
         shaded.add(f["kind"])
     colours = {name: f"C{i}" for i, name in enumerate(estimators)}
+    labelled: set[str] = set()
     for i, record in enumerate(ordered):
         for name in estimators:
             result = record.get("results", {}).get(name) or {}
@@ -293,12 +301,15 @@ def scenario_figure(title: str, records: list[dict[str, Any]], estimators: Seque
                 color=colours[name],
                 lw=1.4 if i == 0 else 0.5,
                 alpha=1.0 if i == 0 else 0.35,
-                label=name if i == 0 else None,
+                label=None if name in labelled else name,
+                zorder=3 if name == "supervised" else 2,  # on top of the graph it mostly equals
             )
+            labelled.add(name)
     supervised = (ordered[0].get("results", {}).get("supervised") or {}) if ordered else {}
     for k, (t, mode) in enumerate(supervised.get("mode_changes", [])):
         if k:
-            ax.axvline(t, color="k", ls=":", lw=0.8)
+            label = "supervised mode change" if k == 1 else None
+            ax.axvline(t, color="k", ls=":", lw=0.8, label=label)
         ax.annotate(
             mode,
             (t, 1.0),
@@ -308,15 +319,15 @@ def scenario_figure(title: str, records: list[dict[str, Any]], estimators: Seque
             va="top",
             ha="right",
         )
-    if not ax.lines:
+    if not labelled:
         ax.text(0.5, 0.5, "no successful run", transform=ax.transAxes, ha="center")
     else:
         ax.set_yscale("log")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (m)")
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(textwrap.wrap(title, TITLE_WIDTH)), fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", ncols=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.savefig(path, dpi=110)
     return path
 
@@ -341,9 +352,9 @@ def write_report(
     for s in plan.scenarios:
         mine = [r for r in records if r is not None and r["scenario"] == s.name]
         relative = f"{FIGURES_DIR}/{s.name}.png"
-        title = f"{plan.scene.value} {s.name}: {s.spec or 'no fault'}"
+        title = f"{plan.scene.value} {s.name}: {s.spec.replace(',', ', ') or 'no fault'}"
         scenario_figure(
-            title if len(title) < 140 else title[:137] + "...",
+            title,
             mine,
             plan.estimators,
             plan.out / relative,

@@ -27,6 +27,7 @@ from radarslam.landmarks import LandmarkExtractor
 from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
 from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
+from radarslam.slam_viz import SlamLogger
 from radarslam.supervision import SupervisionRig
 from radarslam.trajectory import Trajectory2D
 from radarslam.types import (
@@ -41,6 +42,7 @@ from radarslam.types import (
     SceneTruth,
 )
 from sim.geodesy import Datum, geodetic_to_enu
+from viz.rerun_log import NullSink, Sink
 
 MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
 # Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
@@ -220,6 +222,7 @@ class SlamRun:
         self.last_radar: RelativePose | None = None  # the latest valid pair
         self.last_pair: RelativePose | None = None  # the latest scan's pair, valid or not
         self.last_gnss: GnssPosition | None = None  # the latest fix in ENU
+        self.pairs: list[RelativePose] = []  # valid radar odometry pairs, for the report
         self.truth = Truth()
         self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
         self.scans = 0
@@ -291,6 +294,7 @@ class SlamRun:
             rel = replace(rel, valid=False)
         if rel is not None and rel.valid:
             self.last_radar = rel
+            self.pairs.append(rel)
         return rel
 
     def _graph(self, step: Callable[[], list[PoseEstimate]]) -> None:
@@ -339,6 +343,9 @@ class SlamRun:
             graph_estimates=list(b.estimates),
         )  # fmt: skip
         gt = self.ground_truth()
+        outcome.ground_truth, outcome.pairs = gt, self.pairs
+        if self.truth.scene is not None:
+            outcome.true_trees = self.truth.scene.landmark_xy
         if gt is not None and len(estimates) >= 2 and len(b.estimates) >= 2:
             outcome.metrics = slam_metrics(
                 outcome, gt, self.truth.scene, b.associations, b.observed
@@ -368,18 +375,24 @@ def run_slam(
     cfg: SlamConfig,
     progress: Progress | None = None,
     force: bool = False,
+    sink: Sink | None = None,
 ) -> SlamOutcome:
-    """The whole job; a Ctrl-C stops reading and writes what there is, marked partial."""
+    """The whole job; a Ctrl-C stops reading and writes what there is, marked partial.
+
+    `sink` (a `viz.rerun_log` sink) receives what the run does, scan by scan.
+    """
     reader = open_dataset(path)
     summary = reader.summary()
     check_sensors(summary, cfg.sensors)
     total = next((s.count for s in summary.streams if "PolarScan" in s.kind), 0)
+    logger = SlamLogger(sink or NullSink())
     with atomic_output(out, force) as folder:
         run = SlamRun(cfg, summary)
         start, partial = time.perf_counter(), False
         try:
             for record in reader.records():
                 run.push(record)
+                _log(logger, run, record)
                 if progress and isinstance(record, PolarScan):
                     progress(run.scans, total, _live_text(run))
             run.finish()
@@ -388,6 +401,13 @@ def run_slam(
         outcome = run.outcome(time.perf_counter() - start, partial)
         write_outputs(folder, outcome, cfg, path)
     return outcome
+
+
+def _log(logger: SlamLogger, run: SlamRun, record: object) -> None:
+    if isinstance(record, PolarScan):
+        logger.after_scan(run, record)
+    elif isinstance(record, GnssFix) and run.last_gnss is not None and run.last_gnss.t == record.t:
+        logger.gnss(run.last_gnss.east, run.last_gnss.north, accepted=True)
 
 
 def _live_text(run: SlamRun) -> str:

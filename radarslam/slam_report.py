@@ -15,7 +15,7 @@ from radarslam.config import SlamConfig
 from radarslam.evaluation import apply_se2, evaluate_trajectories, se2_fit
 from radarslam.landmark_eval import match_to_truth
 from radarslam.trajectory import Trajectory2D, interpolate, write_tum
-from radarslam.types import LandmarkObservations, PoseEstimate, SceneTruth
+from radarslam.types import LandmarkObservations, PoseEstimate, RelativePose, SceneTruth
 
 TREE_TOLERANCE = 0.5  # m: an observation placed with the true pose comes from the nearest tree
 
@@ -43,6 +43,9 @@ class SlamOutcome:
     modes: list[str] = field(default_factory=list)  # supervised: the mode of each output pose
     events: list = field(default_factory=list)  # supervised: health transitions
     graph_estimates: list[PoseEstimate] = field(default_factory=list)  # the graph's own output
+    ground_truth: Trajectory2D | None = None
+    true_trees: np.ndarray | None = None
+    pairs: list[RelativePose] = field(default_factory=list)  # radar odometry, valid pairs
 
 
 def trajectory_of(estimates: list[PoseEstimate]) -> Trajectory2D:
@@ -141,6 +144,47 @@ def write_outputs(folder: Path, outcome: SlamOutcome, cfg: SlamConfig, dataset: 
     if outcome.metrics is not None:
         (folder / "metrics.json").write_text(json.dumps(outcome.metrics, indent=2))
     (folder / "summary.txt").write_text(format_summary(outcome, cfg, dataset) + "\n")
+    if outcome.ground_truth is not None and len(outcome.estimates) >= 2:
+        write_figures(folder, outcome, outcome.ground_truth)
+
+
+def write_figures(folder: Path, outcome: SlamOutcome, gt: Trajectory2D) -> list[Path]:
+    """trajectory.png (with the tree maps), errors.png and, with radar pairs, histograms.png."""
+    from viz.plots import error_figure, histogram_figure, trajectory_figure
+
+    est = trajectory_of(outcome.estimates)
+    xy = np.column_stack([est.x, est.y])
+    truth = interpolate(gt, np.clip(est.t, gt.t[0], gt.t[-1]))
+    absolute = outcome.metrics is not None and outcome.metrics["ate_rmse_unaligned"] < 2 * (
+        outcome.metrics["ate_rmse"] + 1.0
+    )
+    if not absolute:  # a local frame: show it fitted to the truth, as the ATE does
+        theta, pm, qm = se2_fit(xy, np.column_stack([truth.x, truth.y]))
+        xy = apply_se2(xy, theta, pm, qm)
+    written = [
+        trajectory_figure(
+            folder / "trajectory.png", xy, np.column_stack([gt.x, gt.y]),
+            outcome.trees.xy if absolute else None, outcome.true_trees, outcome.modes,
+        ),
+        error_figure(
+            folder / "errors.png",
+            {"output": (est.t, np.hypot(xy[:, 0] - truth.x, xy[:, 1] - truth.y))},
+        ),
+    ]  # fmt: skip
+    if outcome.pairs:
+        written.append(histogram_figure(folder / "histograms.png", pair_errors(outcome.pairs, gt)))
+    return written
+
+
+def pair_errors(pairs: list[RelativePose], gt: Trajectory2D) -> np.ndarray:
+    """Radar odometry errors (dx, dy, dyaw) of each pair against the true relative pose."""
+    rows = []
+    for p in pairs:
+        truth = interpolate(gt, np.clip([p.t0, p.t1], gt.t[0], gt.t[-1])).relative()[0]
+        err = np.array([p.dx, p.dy, p.dyaw]) - truth
+        err[2] = np.angle(np.exp(1j * err[2]))
+        rows.append(err)
+    return np.array(rows).reshape(-1, 3)
 
 
 def write_modes(path: Path, outcome: SlamOutcome) -> None:

@@ -136,11 +136,15 @@ def test_help_exits_zero(capsys):
 def test_demo_runs_end_to_end(tmp_path, capsys, monkeypatch):
     import radarslam.demo as demo
 
-    monkeypatch.setattr(demo, "DEMO_CONFIG", demo.DEMO_CONFIG.model_copy(update={"duration": 50.0}))
+    short = demo.DEMO_CONFIG.model_copy(update={"duration": 40.0, "faults": "gnss_outage@15-25"})
+    monkeypatch.setattr(demo, "DEMO_CONFIG", short)
     code, out, _ = run(capsys, "demo", "--out", tmp_path / "d")
     assert code == 0
     names = {p.name for p in (tmp_path / "d").iterdir()}
-    assert names == {"orchard", "info.txt", "quicklook.png", "odometry.tum", "evaluation.txt"}
-    assert "gnss_outage 40-50 s" in (tmp_path / "d" / "info.txt").read_text()  # clipped to the run
-    report = (tmp_path / "d" / "evaluation.txt").read_text()
-    assert "iqr" in out and "ATE RMSE" in report and "49 scan pairs" in report
+    assert names == {"orchard", "slam", "demo.rrd", "trajectory.png"}
+    assert (tmp_path / "d" / "slam" / "metrics.json").exists()
+    lines = out.splitlines()
+    for estimator in ("supervised", "graph", "ekf", "radar_odometry", "dead_reckoning"):
+        row = next(line for line in lines if line.startswith(estimator))
+        assert len(row.split()) == 4  # name, ATE, max, final
+    assert "rerun " in out

@@ -128,3 +128,26 @@ def test_radar_only_dataset_runs_without_ground_truth_metrics(tmp_path, capsys):
     assert code == 0
     traj = read_tum(out / "trajectory.tum")
     assert len(traj) == 4 and np.all(np.isfinite(traj.x))
+
+
+def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_path, capsys):
+    from rerun.chunk import RrdReader
+
+    out, rrd = tmp_path / "run", tmp_path / "run.rrd"
+    code, _, _ = run(capsys, "slam", orchard_bag, "--out", out, "--rerun", rrd)
+    assert code == 0
+    store = RrdReader(rrd).store()
+    paths = set(store.schema().entity_paths())
+    assert {"/world/vehicle", "/world/trajectory/ground_truth", "/radar/polar"} <= paths
+    rows = sum(
+        c.num_rows
+        for c in store.stream().to_chunks()
+        if c.entity_path == "/world/vehicle" and not c.is_static
+    )
+    assert rows == len(read_tum(out / "trajectory.tum"))
+
+
+def test_bad_rerun_target(orchard_bag, tmp_path, capsys):
+    code, _, err = run(capsys, "slam", orchard_bag, "--out", tmp_path / "x", "--rerun", "x.txt")
+    assert_one_line_error(code, err, "--rerun", ".rrd")
+    assert not (tmp_path / "x").exists()
