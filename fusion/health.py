@@ -76,6 +76,7 @@ from radarslam.types import FixStatus, GnssFix, GyroSample, OdometerSample, Rela
 
 TIME_EPS = 1e-9  # s: slack on time comparisons, so that a gap of exactly the limit is not over it
 RATE_SAMPLES = 21  # message times kept for the median interval (20 intervals)
+RATE_REFRESH = 10  # messages between refreshes of the median interval
 MIN_RATE_INTERVALS = 3  # intervals needed before the rate-based checks (late, min rate) run
 LATE_PERIODS = 3.0  # median intervals of silence that make a stream late
 NIS_PROBABILITY = 1.0 - 1e-5  # windowed NIS test: false-alarm probability per evaluation
@@ -256,13 +257,18 @@ class _Liveness:
         self.last_t: float | None = None
         self.interval = math.nan
         self._times: deque[float] = deque(maxlen=RATE_SAMPLES)
+        self._count = 0
 
     def add(self, t: float) -> None:
         if self.last_t is not None and t <= self.last_t + TIME_EPS:
             return  # a duplicate or out-of-order stamp says nothing about the rate
         self.last_t = t
         self._times.append(t)
-        if len(self._times) > MIN_RATE_INTERVALS:
+        self._count += 1
+        # The median interval moves slowly: refreshing it every few messages is enough.
+        if len(self._times) > MIN_RATE_INTERVALS and (
+            math.isnan(self.interval) or self._count % RATE_REFRESH == 0
+        ):
             self.interval = float(np.median(np.diff(np.asarray(self._times))))
 
     @property
@@ -311,17 +317,26 @@ class _StuckDetector:
 
 
 class _NisWindow:
-    """Single-sample gate plus a windowed chi-square test on the sum of the gated NIS values."""
+    """Single-sample gate plus a windowed chi-square test on the sum of the gated NIS values.
+
+    Running sums keep each update O(1): the gyro reports a NIS a hundred times a second.
+    """
 
     def __init__(self, p: SensorHealthParams) -> None:
         self.p = p
-        self._values: deque[tuple[float, int]] = deque(maxlen=p.nis_window)
+        self._values: deque[tuple[float, int]] = deque()
+        self._sum = 0.0
+        self._dof = 0
 
     def add(self, nis: float, dof: int) -> str | None:
         gate = chi2_upper(self.p.nis_gate_probability, dof)
         if nis > gate:
             return f"NIS {nis:.1f} beyond the single-sample gate {gate:.1f} ({dof} dof)"
         self._values.append((nis, dof))
+        self._sum, self._dof = self._sum + nis, self._dof + dof
+        if len(self._values) > self.p.nis_window:
+            old, old_dof = self._values.popleft()
+            self._sum, self._dof = self._sum - old, self._dof - old_dof
         if len(self._values) < self.p.nis_window or self.mean <= self.bound:
             return None
         n = len(self._values)
@@ -329,16 +344,13 @@ class _NisWindow:
 
     @property
     def mean(self) -> float:
-        if not self._values:
-            return math.nan
-        return sum(v for v, _ in self._values) / len(self._values)
+        return self._sum / len(self._values) if self._values else math.nan
 
     @property
     def bound(self) -> float:
         if not self._values:
             return math.nan
-        dof = sum(d for _, d in self._values)
-        return chi2_upper(self.p.nis_probability, dof) / len(self._values)
+        return chi2_upper(self.p.nis_probability, self._dof) / len(self._values)
 
 
 class _QualityWindow:

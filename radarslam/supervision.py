@@ -12,6 +12,8 @@ import itertools
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from fusion.ekf import FallbackEkf
 from fusion.ekf import GnssPosition as EkfGnss
 from fusion.ekf import Sensor as EkfSensor
@@ -19,6 +21,7 @@ from fusion.health import HealthEvent, HealthMonitor, Stream
 from fusion.supervisor import OutputMode, SupervisedPose, Supervisor
 from radarslam.types import GnssFix, GyroSample, OdometerSample, PoseEstimate, RelativePose
 
+EKF_BLOCK_S = 0.1  # gyro and wheel rates reach the EKF as 0.1 s means
 SILENT_SCANS = 1.5  # scan periods without a keyframe before the supervisor outputs on its own
 HEALTH_STREAM = {
     EkfSensor.GYRO: Stream.GYRO,
@@ -38,6 +41,8 @@ class SupervisionRig:
 
     def __post_init__(self) -> None:
         self.supervisor = Supervisor(self.ekf, self.health)
+        self._gyro = RateBlock("yaw_rate")
+        self._wheels = RateBlock("speed")
 
     @property
     def events(self) -> list[HealthEvent]:
@@ -45,15 +50,17 @@ class SupervisionRig:
 
     def gyro(self, sample: GyroSample) -> None:
         self.health.observe_gyro(sample)
-        if self.ekf.t is not None:
-            self.ekf.process_gyro(sample)
-            self._report(EkfSensor.GYRO, sample.t)
+        block = self._gyro.add(sample)
+        if block is not None and self.ekf.t is not None:
+            self.ekf.process_gyro(GyroSample(block[0], block[1], block[2]))
+            self._report(EkfSensor.GYRO, block[0])
 
     def odometer(self, sample: OdometerSample) -> None:
         self.health.observe_odometer(sample)
-        if self.ekf.t is not None:
-            self.ekf.process_odometer(sample)
-            self._report(EkfSensor.ODOMETER, sample.t)
+        block = self._wheels.add(sample)
+        if block is not None and self.ekf.t is not None:
+            self.ekf.process_odometer(OdometerSample(block[0], sample.distance, block[1], block[2]))
+            self._report(EkfSensor.ODOMETER, block[0])
 
     def gnss(self, fix: GnssFix, east_north_cov: tuple[float, float, object] | None) -> None:
         self.health.observe_gnss(fix)
@@ -107,6 +114,33 @@ class SupervisionRig:
         if history and history[-1].t == t and math.isfinite(history[-1].nis):
             record = history[-1]
             self.health.report_nis(HEALTH_STREAM[sensor], t, float(record.nis), int(record.dof))
+
+
+class RateBlock:
+    """Averages a rate over EKF_BLOCK_S: the EKF gets a tenth of the samples, with the noise of
+    their mean (sigma / sqrt(n)), which is what costs the time at 100 Hz."""
+
+    def __init__(self, field: str):
+        self.field = field
+        self.values: list[float] = []
+        self.sigmas: list[float] = []
+        self.start: float | None = None
+
+    def add(self, sample) -> tuple[float, float, float] | None:
+        """(t, mean rate, sigma of the mean) when a block is complete."""
+        self.start = sample.t if self.start is None else self.start
+        self.values.append(float(getattr(sample, self.field)))
+        self.sigmas.append(float(sample.sigma))
+        if sample.t - self.start < EKF_BLOCK_S:
+            return None
+        n = len(self.values)
+        block = (
+            sample.t,
+            float(np.mean(self.values)),
+            float(np.sqrt(np.mean(np.square(self.sigmas)) / n)),
+        )
+        self.values, self.sigmas, self.start = [], [], None
+        return block
 
 
 def mode_times(outputs: list[SupervisedPose]) -> dict[str, float]:
