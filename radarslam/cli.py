@@ -144,6 +144,9 @@ def odometry(
     deskew: Annotated[
         bool, typer.Option(help="correct motion distortion (slower, more accurate)")
     ] = True,
+    rerun: Annotated[
+        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
+    ] = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Radar-only odometry (Radon-Fourier rotation, phase-correlation translation)."""
@@ -153,8 +156,9 @@ def odometry(
 
     check_output(out, force)
     open_dataset(path)
-    with progress_bar(f"odometry {method.value}") as update:
-        result = run_odometry(path, out, method, mode, update, deskew)
+    with rerun_sink(rerun, f"odometry {path.name}") as sink:
+        with progress_bar(f"odometry {method.value}") as update:
+            result = run_odometry(path, out, method, mode, update, deskew, sink)
     flagged = f"{result.n_invalid} of {len(result.pairs)} pairs flagged invalid"
     typer.echo(f"wrote {out}: {len(result.trajectory)} poses, {flagged}")
 
@@ -164,6 +168,9 @@ def landmarks(
     path: Annotated[Path, typer.Argument(help="any supported dataset with radar scans")],
     out: Annotated[Path, typer.Option("--out", help="CSV of trees per scan, robot frame")],
     json: Annotated[bool, typer.Option("--json", help="print the scores as JSON")] = False,
+    rerun: Annotated[
+        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
+    ] = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Tree landmarks per scan; with ground truth, also a map-frame tree list and its scores."""
@@ -173,8 +180,8 @@ def landmarks(
 
     check_output(out, force)
     open_dataset(path)
-    with progress_bar("landmarks") as update:
-        result = run_landmarks(path, out, update)
+    with rerun_sink(rerun, f"landmarks {path.name}") as sink, progress_bar("landmarks") as update:
+        result = run_landmarks(path, out, update, sink)
     observed = sum(len(o) for o in result.observations)
     typer.echo(f"wrote {out}: {observed} tree observations in {result.scans} scans")
     if result.per_scan is not None:

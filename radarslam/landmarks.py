@@ -31,8 +31,10 @@ from radarslam.types import (
     OdometerSample,
     PhaserSweep,
     PolarScan,
+    PoseEstimate,
     SceneTruth,
 )
+from viz.rerun_log import NullSink, Sink
 
 # Azimuth beam widths of the supported panoramic radars, told apart by their rays per turn.
 K2PI_BEAMWIDTH = math.radians(3.0)
@@ -157,9 +159,16 @@ class LandmarkResult:
 
 
 def extract_all(
-    records: Iterable[object], total: int, progress: Progress | None = None
+    records: Iterable[object],
+    total: int,
+    progress: Progress | None = None,
+    sink: Sink | None = None,
 ) -> LandmarkResult:
-    """Observations of every scan, plus the truth records needed to score them."""
+    """Observations of every scan, plus the truth records needed to score them.
+
+    `sink` (viz.rerun_log) gets each scan and its trees, in the robot frame.
+    """
+    sink = sink or NullSink()
     extractor = LandmarkExtractor()
     result = LandmarkResult()
     gt: list[GroundTruthPose] = []
@@ -169,7 +178,9 @@ def extract_all(
             gt.append(record)
         elif isinstance(record, SceneTruth):
             result.truth = record
-        _append(result, extractor.push(record))
+        obs = extractor.push(record)
+        _append(result, obs)
+        _log(sink, result, record, obs)
         if progress and isinstance(record, PolarScan | PhaserSweep):
             radar += 1
             progress(radar, total)
@@ -179,6 +190,17 @@ def extract_all(
         g = np.array([[r.t, r.x, r.y, r.yaw] for r in gt])
         result.ground_truth = Trajectory2D(g[:, 0], g[:, 1], g[:, 2], g[:, 3])
     return result
+
+
+def _log(
+    sink: Sink, result: LandmarkResult, record: object, obs: LandmarkObservations | None
+) -> None:
+    if obs is None:
+        return
+    sink.set_time(scan=result.scans - 1, sensor_time=obs.t)
+    if isinstance(record, PolarScan):
+        sink.log_polar_scan(record)
+    sink.log_observations(PoseEstimate(obs.t, 0.0, 0.0, 0.0, np.full((3, 3), np.nan)), obs)
 
 
 def _append(result: LandmarkResult, obs: LandmarkObservations | None) -> None:
@@ -251,7 +273,9 @@ def aggregate_map(
     return centre[keep], count[keep]
 
 
-def run_landmarks(path: Path, out: Path, progress: Progress | None = None) -> LandmarkResult:
+def run_landmarks(
+    path: Path, out: Path, progress: Progress | None = None, sink: Sink | None = None
+) -> LandmarkResult:
     reader = open_dataset(path)
     summary = reader.summary()
     kinds = ("PolarScan", "RadarData")
@@ -259,7 +283,7 @@ def run_landmarks(path: Path, out: Path, progress: Progress | None = None) -> La
     if total == 0:
         names = ", ".join(s.name for s in summary.streams) or "nothing"
         raise DatasetError(f"{path}: holds no radar scans (it has {names})")
-    result = extract_all(reader.records(), total, progress)
+    result = extract_all(reader.records(), total, progress, sink)
     write_observations(out, result.observations)
     if result.truth is not None and result.ground_truth is not None and result.observations:
         score(result)

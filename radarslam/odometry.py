@@ -14,7 +14,8 @@ from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
 from radarslam.simulation import Progress
 from radarslam.trajectory import Trajectory2D, compose, write_tum
-from radarslam.types import PolarScan, RelativePose
+from radarslam.types import PolarScan, PoseEstimate, RelativePose
+from viz.rerun_log import NullSink, Sink
 
 MAX_MAP_PIXELS = 1001
 DEFAULT_MAX_RANGE = 100.0
@@ -66,8 +67,12 @@ def run_odometry(
     mode: Mode,
     progress: Progress | None = None,
     deskew: bool = True,
+    sink: Sink | None = None,
 ) -> OdometryResult:
+    """`sink` (viz.rerun_log) gets each scan and the raw chained pose (before post-processing)."""
     total, scans = scans_of(path)
+    sink = sink or NullSink()
+    pose = np.zeros(3)
     odo: RadarOdometry | None = None
     times: list[float] = []
     pairs: list[RelativePose] = []
@@ -81,6 +86,9 @@ def run_odometry(
         times.append(scan.t)
         if rel is not None:
             pairs.append(rel)
+            step = compose(np.array([[rel.dx, rel.dy, rel.dyaw]]), np.zeros(2), tuple(pose))
+            pose = np.array([step.x[-1], step.y[-1], step.yaw[-1]])
+        _log_scan(sink, k - 1, scan, pose)
         if progress:
             progress(k, total)
     if not pairs:
@@ -89,6 +97,13 @@ def run_odometry(
     traj = compose(motion, np.array(times))
     write_tum(out, traj)
     return OdometryResult(traj, pairs, sum(not p.valid for p in pairs))
+
+
+def _log_scan(sink: Sink, k: int, scan: PolarScan, pose: np.ndarray) -> None:
+    sink.set_time(scan=k, sensor_time=scan.t)
+    sink.log_polar_scan(scan)
+    cov = np.full((3, 3), np.nan)
+    sink.log_pose(PoseEstimate(scan.t, float(pose[0]), float(pose[1]), float(pose[2]), cov), "")
 
 
 def filtered_motion(pairs: list[RelativePose], mode: Mode) -> np.ndarray:

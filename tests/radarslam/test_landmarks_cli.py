@@ -115,3 +115,16 @@ def test_matching_is_one_to_one_within_tolerance_and_scores_add_up():
     assert (s.detections, s.true_positives, s.visible, s.visible_found) == (4, 2, 3, 2)
     assert s.precision == 0.5 and s.recall == pytest.approx(2 / 3)
     assert s.rmse_m == pytest.approx(np.sqrt((0.1**2 + 0.5**2) / 2))
+
+
+@pytest.mark.parametrize("command", ["landmarks", "odometry"])
+def test_rerun_recording_of_odometry_and_landmarks(k2pi_bag, tmp_path, capsys, command):
+    from rerun.chunk import RrdReader
+
+    out = tmp_path / ("trees.csv" if command == "landmarks" else "est.tum")
+    rrd = tmp_path / "run.rrd"
+    code, _, _ = run(capsys, command, k2pi_bag, "--out", out, "--rerun", rrd)
+    assert code == 0
+    chunks = [c for c in RrdReader(rrd).store().stream().to_chunks() if not c.is_static]
+    scans = sum(c.num_rows for c in chunks if c.entity_path == "/radar/polar")
+    assert scans == 12  # one polar image per scan of the 12 s bag
