@@ -107,6 +107,7 @@ class SlamConfig(BaseModel):
     late_buffer_s: float = Field(default=0.3, ge=0.0, description="how late a sample may arrive")
     anchor_min_spread: float = Field(default=10.0, gt=0.0, description="m of GNSS track to anchor")
     deskew: bool = True  # radar odometry corrects motion distortion (slower, more accurate)
+    radar_postprocess: bool = True  # the paper's filters on the radar pairs (4 scans of lag)
     max_trees: int = Field(default=10, ge=1, description="nearest trees per keyframe in the graph")
     association: AssociationConfig = AssociationConfig()
     loop_closure: LoopClosureConfig = LoopClosureConfig()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -18,6 +19,7 @@ from backend.association import AssociationParams
 from backend.graph import Kernel, Mode
 from backend.slam import BackendParams, GnssPosition, RadarSlam
 from frontend.odometry import RadarOdometry
+from frontend.postprocess import OnlinePostprocessor
 from frontend.rotation import RotationMethod
 from radarslam.config import Sensor, SlamConfig
 from radarslam.datasets import open_dataset
@@ -35,6 +37,7 @@ from radarslam.types import (
     GnssFix,
     GroundTruthPose,
     GyroSample,
+    LandmarkObservations,
     OdometerSample,
     PolarScan,
     PoseEstimate,
@@ -44,6 +47,7 @@ from radarslam.types import (
 from sim.geodesy import Datum, geodetic_to_enu
 from viz.rerun_log import NullSink, Sink
 
+FILLED_PAIR_INFLATION = 10.0  # covariance of a pair the post-processing filled in
 MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
 # Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
 STREAM_KINDS = {
@@ -206,6 +210,53 @@ def _relative(origin: np.ndarray, pose: np.ndarray) -> np.ndarray:
     )
 
 
+@dataclass
+class HeldScan:
+    """A scan waiting for its radar pair to come out of the post-processing."""
+
+    t: float
+    radar: RelativePose | None
+    trees: LandmarkObservations | None
+    prior: PoseEstimate | None = None
+
+
+class PairSmoother:
+    """The paper's post-processing of the radar pairs (median filters, outlier rejection,
+    dy = dx tan(phi / 2)), online: each scan reaches the graph ONLINE_LAG scans late, with its
+    filtered pair. A pair the front-end flagged keeps an inflated covariance; a pair across a
+    radar gap is not filtered (its neighbours say nothing about it)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.stream = OnlinePostprocessor()
+        self.held: deque[HeldScan] = deque()
+
+    def push(self, scan: HeldScan) -> list[HeldScan]:
+        rel = scan.radar
+        if not self.enabled:
+            return [scan]
+        if rel is None or (not rel.valid and rel.quality < 0):  # the start, or a gap: start over
+            return [*self.flush(), scan]
+        self.held.append(scan)
+        return self._release(self.stream.push(rel.dx, rel.dy, rel.dyaw, rel.valid))
+
+    def flush(self) -> list[HeldScan]:
+        out = self._release(self.stream.flush())
+        self.stream = OnlinePostprocessor()
+        return out
+
+    def _release(self, rows: list[tuple[float, float, float]]) -> list[HeldScan]:
+        out = []
+        for dx, dy, dyaw in rows:
+            scan = self.held.popleft()
+            rel = scan.radar
+            assert rel is not None
+            cov = rel.covariance if rel.valid else FILLED_PAIR_INFLATION * rel.covariance
+            scan.radar = replace(rel, dx=dx, dy=dy, dyaw=dyaw, covariance=cov, valid=True)
+            out.append(scan)
+        return out
+
+
 class SlamRun:
     """One dataset through the front-ends, the back-end and (by default) the supervisor."""
 
@@ -213,6 +264,7 @@ class SlamRun:
         self.cfg = cfg
         self.sensors = set(cfg.sensors)
         self.backend = RadarSlam(backend_params(cfg))
+        self.smoother = PairSmoother(cfg.radar_postprocess and Sensor.RADAR in cfg.sensors)
         self.graph_alive = True
         self.rig = SupervisionRig() if cfg.supervised else None
         self.gnss = GnssConverter(dataset_datum(summary), cfg.gnss_min_sigma)
@@ -277,12 +329,17 @@ class SlamRun:
         trees = None
         if Sensor.LANDMARKS in self.sensors:
             trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
+        prior = None
         if self.rig is not None:
             self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None)
             prior = self.rig.prior_for_graph(scan.t)
-            if prior is not None:
-                self.backend.reseed(prior)
-        self._graph(lambda: self.backend.add_scan(scan.t, rel, trees))
+        for held in self.smoother.push(HeldScan(scan.t, rel, trees, prior)):
+            self._submit(held)
+
+    def _submit(self, held: HeldScan) -> None:
+        if held.prior is not None:
+            self.backend.reseed(held.prior)
+        self._graph(lambda: self.backend.add_scan(held.t, held.radar, held.trees))
 
     def _radar_pair(self, scan: PolarScan) -> RelativePose | None:
         """The front-end's pair; one that spans a radar gap is not trusted."""
@@ -291,7 +348,7 @@ class SlamRun:
         rel = self.odometry.process(scan)
         period = self.rig.scan_period if self.rig is not None else None
         if rel is not None and period and rel.t1 - rel.t0 > MAX_PAIR_PERIODS * period:
-            rel = replace(rel, valid=False)
+            rel = replace(rel, valid=False, quality=-1.0)  # quality < 0 marks a radar gap
         if rel is not None and rel.valid:
             self.last_radar = rel
             self.pairs.append(rel)
@@ -322,6 +379,8 @@ class SlamRun:
         return (rel.dx / dt, rel.dy / dt, rel.dyaw / dt)
 
     def finish(self) -> None:
+        for held in self.smoother.flush():
+            self._submit(held)
         self._graph(self.backend.finish)
 
     def output(self) -> tuple[list[PoseEstimate], list[str]]:
@@ -398,6 +457,7 @@ def run_slam(
             run.finish()
         except KeyboardInterrupt:
             partial = True
+        logger.finish(run)
         outcome = run.outcome(time.perf_counter() - start, partial)
         write_outputs(folder, outcome, cfg, path)
     return outcome

@@ -36,6 +36,10 @@ class SlamLogger:
         self._health(run)
         self.sink.log_update_time(run.backend.graph.last_update_seconds)
 
+    def finish(self, run) -> None:
+        """The poses the end of the run released (the post-processing lag)."""
+        self._poses(run)
+
     def gnss(self, east: float, north: float, accepted: bool) -> None:
         self.sink.log_gnss(east, north, accepted)
 

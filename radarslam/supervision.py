@@ -14,13 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fusion.ekf import FallbackEkf
+from fusion.ekf import EkfParams, FallbackEkf
 from fusion.ekf import GnssPosition as EkfGnss
 from fusion.ekf import Sensor as EkfSensor
 from fusion.health import HealthEvent, HealthMonitor, Stream
 from fusion.supervisor import OutputMode, SupervisedPose, Supervisor
 from radarslam.types import GnssFix, GyroSample, OdometerSample, PoseEstimate, RelativePose
 
+EKF_LAG_S = 6.0  # s of own motion the EKF keeps to place late estimates
 EKF_BLOCK_S = 0.1  # gyro and wheel rates reach the EKF as 0.1 s means
 SILENT_SCANS = 1.5  # scan periods without a keyframe before the supervisor outputs on its own
 HEALTH_STREAM = {
@@ -33,7 +34,8 @@ HEALTH_STREAM = {
 
 @dataclass
 class SupervisionRig:
-    ekf: FallbackEkf = field(default_factory=FallbackEkf)
+    # The graph's estimates arrive up to the post-processing lag late: the EKF keeps that long.
+    ekf: FallbackEkf = field(default_factory=lambda: FallbackEkf(EkfParams(max_lag=EKF_LAG_S)))
     health: HealthMonitor = field(default_factory=HealthMonitor)
     outputs: list[SupervisedPose] = field(default_factory=list)
     scan_period: float | None = None

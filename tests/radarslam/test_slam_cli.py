@@ -88,7 +88,7 @@ def test_interrupted_run_leaves_a_partial_trajectory(orchard_bag, tmp_path, caps
     real_push = slam.SlamRun.push
 
     def push(self, record):
-        if self.scans >= 10:
+        if self.scans >= 20:
             raise KeyboardInterrupt
         return real_push(self, record)
 
@@ -96,7 +96,7 @@ def test_interrupted_run_leaves_a_partial_trajectory(orchard_bag, tmp_path, caps
     out = tmp_path / "run"
     code, _, _ = run(capsys, "slam", orchard_bag, "--out", out)
     assert code == 130
-    assert 5 <= len(read_tum(out / "trajectory.tum")) <= 10
+    assert 5 <= len(read_tum(out / "trajectory.tum")) < 20  # no more than was read
     assert "PARTIAL" in (out / "summary.txt").read_text()
 
 
