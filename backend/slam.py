@@ -128,6 +128,7 @@ class RadarSlam:
         self.now = -math.inf
         self._pending: deque[Keyframe] = deque()
         self._reseed: PoseEstimate | None = None
+        self._times: dict[int, float] = {}  # keyframe times by index
         self._held: list[Keyframe] = []  # waiting for the GNSS anchor
         self._anchored = not params.use_gnss
         self._local: dict[int, np.ndarray] = {}  # dead-reckoned poses while unanchored
@@ -209,6 +210,7 @@ class RadarSlam:
 
     def _commit(self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray) -> PoseEstimate:
         self.graph.insert_pose(kf.index, tuple(guess))
+        self._times[kf.index] = kf.t
         if prev is None:
             # Without GNSS the first pose defines the frame; with it, the fixes do.
             sigmas = ANCHORED_POSE_SIGMAS if self.p.use_gnss else FIRST_POSE_SIGMAS
@@ -507,8 +509,12 @@ class RadarSlam:
     # --- results -------------------------------------------------------------------------------
 
     def smoothed(self) -> tuple[np.ndarray, np.ndarray]:
-        """Times [n] and final estimates [n, 3] of every keyframe (batch: solves now)."""
-        return np.array([e.t for e in self.estimates]), self.graph.all_poses()
+        """Times [n] and final estimates [n, 3] of every keyframe in the graph (batch: solves
+        now)."""
+        ids = self.graph.pose_ids()
+        # After a failed update iSAM2 may also hold the pose it could not solve: poses come
+        # sorted by key, committed ones first.
+        return np.array([self._times[i] for i in ids]), self.graph.all_poses()[: len(ids)]
 
     def landmark_covariances(self, ids: np.ndarray) -> np.ndarray:
         """[m, 2, 2] marginal covariances of the landmarks `ids` (world frame)."""
