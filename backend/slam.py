@@ -85,6 +85,8 @@ class BackendParams:
     odometry_kernel: Kernel = Kernel.HUBER
     gnss_kernel: Kernel = Kernel.CAUCHY
     landmark_kernel: Kernel = Kernel.CAUCHY
+    # The graph estimates no gyro bias: a bias step must not outvote the radar and GNSS.
+    gyro_kernel: Kernel = Kernel.CAUCHY
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)
     late_buffer_s: float = 0.3
     anchor_min_spread: float = 10.0
@@ -285,7 +287,7 @@ class RadarSlam:
             self._add_wheel_motion(i, j, kf, distance, dyaw)
             return
         if dyaw is not None:
-            self.graph.add_gyro(i, j, dyaw[0], dyaw[1])
+            self.graph.add_gyro(i, j, dyaw[0], dyaw[1], self.p.gyro_kernel)
         if distance is not None:
             turn = dyaw[0] if dyaw is not None else float(kf.motion[2])
             self.graph.add_odometer_distance(i, j, *distance, turn, self.p.odometry_kernel)
