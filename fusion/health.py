@@ -161,7 +161,10 @@ class SensorHealthParams:
 
 _STREAM_DEFAULTS: dict[Stream, SensorHealthParams] = {
     # 1-4 Hz panoramic radar: late after 3 periods (0.75 s at 4 Hz), failed after 2.5 s.
-    Stream.RADAR: SensorHealthParams(timeout_s=2.5, fail_after_s=2.0, recover_after_s=3.0),
+    # A radar's revolutions are regular: 1.5 periods of silence is already a missing scan.
+    Stream.RADAR: SensorHealthParams(
+        timeout_s=2.5, late_periods=1.5, fail_after_s=2.0, recover_after_s=3.0
+    ),
     # One pose per scan pair; stuck off (a standing vehicle may give exact zeros). The min_quality
     # sits just above the front-end's default invalid threshold (PSR 6).
     Stream.RADAR_ODOMETRY: SensorHealthParams(

@@ -331,7 +331,7 @@ class SlamRun:
             trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
         prior = None
         if self.rig is not None:
-            self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None)
+            self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None, self.now)
             prior = self.rig.prior_for_graph(scan.t)
         for held in self.smoother.push(HeldScan(scan.t, rel, trees, prior)):
             self._submit(held)

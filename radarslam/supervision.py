@@ -71,8 +71,10 @@ class SupervisionRig:
             self.ekf.process_gnss(EkfGnss(fix.t, east, north, cov))  # type: ignore[arg-type]
             self._report(EkfSensor.GNSS, fix.t)
 
-    def scan(self, t: float, rel: RelativePose | None) -> None:
-        self.health.observe_scan(t)
+    def scan(self, t: float, rel: RelativePose | None, arrival: float | None = None) -> None:
+        """A scan at time t; its silence is judged from when it `arrival`ed (a revolution is
+        published when it ends, half a revolution after its mean time)."""
+        self.health.observe_scan(t if arrival is None else max(t, arrival))
         if self._last_scan is not None and self.scan_period is None:
             self.scan_period = t - self._last_scan
         self._last_scan = t

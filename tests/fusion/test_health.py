@@ -132,9 +132,9 @@ def test_radar_blackout_is_degraded_within_one_second_and_fails_at_the_timeout()
     degraded = first_event(monitor, "radar", DEGRADED)
     onset = 10.25  # the first missing scan
     assert degraded.t - onset <= 1.0
-    assert degraded.t == pytest.approx(10.8)  # first tick after 3 periods (0.75 s) of silence
+    assert degraded.t == pytest.approx(10.4)  # first tick after 1.5 periods (0.375 s) of silence
     assert "late" in degraded.reason
-    assert first_event(monitor, "radar", FAILED).t == pytest.approx(12.55)
+    assert first_event(monitor, "radar", FAILED).t == pytest.approx(12.4)  # degraded for 2 s
     assert monitor.status("radar").rate_hz == pytest.approx(4.0)
 
 

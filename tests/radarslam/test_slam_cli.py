@@ -56,7 +56,7 @@ def test_radar_blackout_hands_the_pose_to_the_ekf_and_back(tmp_path, capsys):
     assert inside.sum() >= 5 and set(modes[inside]) <= {"EKF", "DEAD_RECKONING"}
     assert modes[-1] == "GRAPH" and modes[0] == "GRAPH"
     events = (out / "health_events.csv").read_text()
-    assert "radar,ok,failed" in events
+    assert "radar,ok,degraded" in events and "radar,degraded,failed" in events
     assert json.loads((out / "metrics.json").read_text())["ate_rmse"] < 1.0
 
 
