@@ -85,8 +85,9 @@ class BackendParams:
     odometry_kernel: Kernel = Kernel.HUBER
     gnss_kernel: Kernel = Kernel.CAUCHY
     landmark_kernel: Kernel = Kernel.CAUCHY
-    # The graph estimates no gyro bias: a bias step must not outvote the radar and GNSS.
-    gyro_kernel: Kernel = Kernel.CAUCHY
+    # The graph estimates no gyro bias: a bias step must not outvote the radar and GNSS. Huber,
+    # not Cauchy: Cauchy also discounts the gyro when the radar is wrong (a U-turn without GNSS).
+    gyro_kernel: Kernel = Kernel.HUBER
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)
     late_buffer_s: float = 0.3
     anchor_min_spread: float = 10.0
