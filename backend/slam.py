@@ -29,6 +29,7 @@ from backend.preintegration import (
     wheel_path,
 )
 from radarslam.types import (
+    GnssPosition,
     GyroSample,
     LandmarkObservations,
     OdometerSample,
@@ -62,16 +63,6 @@ NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covarianc
 TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
 ANCHOR_RESIDUAL_SIGMA = 1.0  # m: dead reckoning error allowed in the anchor fit's gate
 LANDMARK_RADIUS = 60.0  # m: the trees near the vehicle take part in the association
-
-
-@dataclass(frozen=True)
-class GnssPosition:
-    """A fix in the local ENU frame with its 2x2 covariance over (east, north)."""
-
-    t: float
-    east: float
-    north: float
-    covariance: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -518,6 +509,10 @@ class RadarSlam:
         # After a failed update iSAM2 may also hold the pose it could not solve: poses come
         # sorted by key, committed ones first.
         return np.array([self._times[i] for i in ids]), self.graph.all_poses()[: len(ids)]
+
+    def recent_landmarks(self) -> np.ndarray:
+        """[m, 2] tree positions as last refreshed for the association (cheap, for display)."""
+        return np.array(list(self._landmark_xy.values())).reshape(-1, 2)
 
     def landmark_covariances(self, ids: np.ndarray) -> np.ndarray:
         """[m, 2, 2] marginal covariances of the landmarks `ids` (world frame)."""

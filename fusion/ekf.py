@@ -41,6 +41,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
 from radarslam.types import (
+    GnssPosition,
     GyroSample,
     LandmarkObservations,
     OdometerSample,
@@ -118,16 +119,6 @@ class EkfParams:
             self.initial_bias_sigma,
         ]
         return np.diag(np.square(sigmas))
-
-
-@dataclass(frozen=True)
-class GnssPosition:
-    """A GNSS antenna position already in local ENU (m) with its 2x2 covariance (m^2)."""
-
-    t: float
-    east: float
-    north: float
-    covariance: np.ndarray
 
 
 class NisRecord(NamedTuple):

@@ -23,6 +23,10 @@ from radarslam.errors import ConfigError, RadarSlamError
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
 
+RerunOption = Annotated[
+    str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
+]
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -144,9 +148,7 @@ def odometry(
     deskew: Annotated[
         bool, typer.Option(help="correct motion distortion (slower, more accurate)")
     ] = True,
-    rerun: Annotated[
-        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
-    ] = None,
+    rerun: RerunOption = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Radar-only odometry (Radon-Fourier rotation, phase-correlation translation)."""
@@ -168,9 +170,7 @@ def landmarks(
     path: Annotated[Path, typer.Argument(help="any supported dataset with radar scans")],
     out: Annotated[Path, typer.Option("--out", help="CSV of trees per scan, robot frame")],
     json: Annotated[bool, typer.Option("--json", help="print the scores as JSON")] = False,
-    rerun: Annotated[
-        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
-    ] = None,
+    rerun: RerunOption = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Tree landmarks per scan; with ground truth, also a map-frame tree list and its scores."""
@@ -220,9 +220,7 @@ def slam(
         str, typer.Option(help="streams to fuse, comma-separated")
     ] = "radar,landmarks,gyro,odometer,gnss",
     mode: GraphMode = GraphMode.ONLINE,
-    rerun: Annotated[
-        str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
-    ] = None,
+    rerun: RerunOption = None,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """SLAM: radar odometry, trees, gyro, odometer and GNSS in a GTSAM factor graph."""

@@ -22,12 +22,18 @@ from pathlib import Path
 import numpy as np
 
 from fusion.ekf import FallbackEkf
-from fusion.ekf import GnssPosition as EkfGnss
 from radarslam.config import SlamConfig
 from radarslam.datasets import open_dataset
 from radarslam.slam import SlamRun
 from radarslam.trajectory import Trajectory2D, interpolate
-from radarslam.types import GnssFix, GroundTruthPose, GyroSample, OdometerSample, PolarScan
+from radarslam.types import (
+    GnssFix,
+    GnssPosition,
+    GroundTruthPose,
+    GyroSample,
+    OdometerSample,
+    PolarScan,
+)
 
 ESTIMATORS = ("supervised", "graph", "ekf", "radar_odometry", "dead_reckoning")
 EKF_START_SIGMAS = (1.0, 1.0, 0.05)  # m, m, rad around the true first pose
@@ -78,7 +84,7 @@ class LocalTracks:
             self.speed = record.speed
             self.ekf.process_odometer(record)
         elif isinstance(record, GnssFix) and enu is not None:
-            self.ekf.process_gnss(EkfGnss(record.t, enu[0], enu[1], enu[2]))
+            self.ekf.process_gnss(GnssPosition(record.t, enu[0], enu[1], enu[2]))
 
     def radar_pair(self, t: float, rel) -> None:
         if self.start is None:

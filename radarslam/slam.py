@@ -17,7 +17,7 @@ import numpy as np
 
 from backend.association import AssociationParams
 from backend.graph import Kernel, Mode
-from backend.slam import BackendParams, GnssPosition, RadarSlam
+from backend.slam import BackendParams, RadarSlam
 from frontend.odometry import RadarOdometry
 from frontend.postprocess import OnlinePostprocessor
 from frontend.rotation import RotationMethod
@@ -35,6 +35,7 @@ from radarslam.trajectory import Trajectory2D
 from radarslam.types import (
     FixStatus,
     GnssFix,
+    GnssPosition,
     GroundTruthPose,
     GyroSample,
     LandmarkObservations,

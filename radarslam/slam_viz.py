@@ -66,8 +66,8 @@ class SlamLogger:
         kf = b.observed.get(b.counters.keyframes - 1)
         if kf is not None and b.estimates:
             self.sink.log_observations(b.estimates[-1], kf)
-        if (run.scans - 1) % MAP_EVERY == 0 and b._landmark_xy:
-            xy = np.array(list(b._landmark_xy.values()))
+        xy = b.recent_landmarks()
+        if (run.scans - 1) % MAP_EVERY == 0 and len(xy):
             cov = np.repeat((b.p.landmark_sigma**2 * np.eye(2))[None], len(xy), axis=0)
             self.sink.log_tree_map(xy, cov)
 

@@ -15,11 +15,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fusion.ekf import EkfParams, FallbackEkf
-from fusion.ekf import GnssPosition as EkfGnss
 from fusion.ekf import Sensor as EkfSensor
 from fusion.health import HealthEvent, HealthMonitor, Stream
 from fusion.supervisor import OutputMode, SupervisedPose, Supervisor
-from radarslam.types import GnssFix, GyroSample, OdometerSample, PoseEstimate, RelativePose
+from radarslam.types import (
+    GnssFix,
+    GnssPosition,
+    GyroSample,
+    OdometerSample,
+    PoseEstimate,
+    RelativePose,
+)
 
 EKF_LAG_S = 6.0  # s of own motion the EKF keeps to place late estimates
 EKF_BLOCK_S = 0.1  # gyro and wheel rates reach the EKF as 0.1 s means
@@ -68,7 +74,7 @@ class SupervisionRig:
         self.health.observe_gnss(fix)
         if self.ekf.t is not None and east_north_cov is not None:
             east, north, cov = east_north_cov
-            self.ekf.process_gnss(EkfGnss(fix.t, east, north, cov))  # type: ignore[arg-type]
+            self.ekf.process_gnss(GnssPosition(fix.t, east, north, cov))  # type: ignore[arg-type]
             self._report(EkfSensor.GNSS, fix.t)
 
     def scan(self, t: float, rel: RelativePose | None, arrival: float | None = None) -> None:

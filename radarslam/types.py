@@ -159,6 +159,16 @@ class GnssFix:
 
 
 @dataclass(frozen=True)
+class GnssPosition:
+    """A GNSS antenna position in the local ENU frame (m) with its 2x2 covariance (m^2)."""
+
+    t: float
+    east: float
+    north: float
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
 class GroundTruthPose:
     """True vehicle pose in the local ENU world frame, with body-frame velocities."""
 

@@ -19,7 +19,6 @@ from fusion.ekf import (
     N_CORE,
     EkfParams,
     FallbackEkf,
-    GnssPosition,
     Sensor,
     SkipReason,
     between,
@@ -32,6 +31,7 @@ from fusion.ekf import (
     relative_pose_jacobian,
 )
 from radarslam.types import (
+    GnssPosition,
     GyroSample,
     LandmarkObservations,
     OdometerSample,
