@@ -74,6 +74,9 @@ class SlamLogger:
     def _health(self, run) -> None:
         if run.rig is None:
             return
+        for sensor, stats in run.rig.ekf.stats.items():
+            if stats.history and math.isfinite(stats.history[-1].nis):
+                self.sink.log_nis(str(sensor), float(stats.history[-1].nis))
         events = run.rig.events
         for e in events[self.events_logged :]:
             level = "WARN" if str(e.new_state) in ("degraded", "failed") else "INFO"

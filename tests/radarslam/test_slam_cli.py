@@ -139,6 +139,7 @@ def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_p
     store = RrdReader(rrd).store()
     paths = set(store.schema().entity_paths())
     assert {"/world/vehicle", "/world/trajectory/ground_truth", "/radar/polar"} <= paths
+    assert {"/series/nis/gyro", "/series/nis/gnss", "/series/timing/update"} <= paths
     rows = sum(
         c.num_rows
         for c in store.stream().to_chunks()
