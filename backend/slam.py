@@ -76,9 +76,10 @@ class BackendParams:
     odometry_kernel: Kernel = Kernel.HUBER
     gnss_kernel: Kernel = Kernel.CAUCHY
     landmark_kernel: Kernel = Kernel.CAUCHY
-    # The graph estimates no gyro bias: a bias step must not outvote the radar and GNSS. Huber,
-    # not Cauchy: Cauchy also discounts the gyro when the radar is wrong (a U-turn without GNSS).
-    gyro_kernel: Kernel = Kernel.HUBER
+    # The graph estimates no gyro bias, so a bias step outvotes the radar and GNSS; a robust
+    # kernel rescues that but, on clean 10-minute orchards, discounts the gyro exactly when the
+    # radar is wrong (U-turns): radar+gyro+odometer ATE 1.4 m plain, 4.3 m Huber, 2.9 m Huber(4).
+    gyro_kernel: Kernel = Kernel.NONE
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)
     late_buffer_s: float = 0.3
     anchor_min_spread: float = 10.0

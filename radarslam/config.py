@@ -102,6 +102,7 @@ class SlamConfig(BaseModel):
     odometry_kernel: RobustKernel = RobustKernel.HUBER
     gnss_kernel: RobustKernel = RobustKernel.CAUCHY
     landmark_kernel: RobustKernel = RobustKernel.CAUCHY
+    gyro_kernel: RobustKernel = RobustKernel.NONE  # huber survives a gyro bias step, see README
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)  # antenna in the vehicle frame, m
     gnss_min_sigma: float = Field(default=0.3, gt=0.0, description="m: floor on a fix's sigma")
     late_buffer_s: float = Field(default=0.3, ge=0.0, description="how late a sample may arrive")

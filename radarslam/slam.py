@@ -97,6 +97,7 @@ def backend_params(cfg: SlamConfig) -> BackendParams:
         odometry_kernel=Kernel(cfg.odometry_kernel.value),
         gnss_kernel=Kernel(cfg.gnss_kernel.value),
         landmark_kernel=Kernel(cfg.landmark_kernel.value),
+        gyro_kernel=Kernel(cfg.gyro_kernel.value),
         gnss_lever_arm=cfg.gnss_lever_arm,
         late_buffer_s=cfg.late_buffer_s,
         anchor_min_spread=cfg.anchor_min_spread,
