@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.slam import compose
 from fusion.ekf import FallbackEkf
 from radarslam.config import SlamConfig
 from radarslam.datasets import open_dataset
@@ -97,7 +98,7 @@ class LocalTracks:
                 self.ekf.clone(t)
         else:
             self.ekf.clone(t)
-        self.radar = _compose(self.radar, self.radar_step)
+        self.radar = compose(self.radar, self.radar_step)
 
     def _integrate(self, t: float) -> None:
         if self.dead_t is None or t <= self.dead_t:
@@ -199,11 +200,3 @@ def _error(gt: Trajectory2D, xy: np.ndarray, start: GroundTruthPose | None) -> n
         x, y = start.x + c * x - s * y, start.y + s * x + c * y
     truth = interpolate(gt, np.clip(xy[:, 0], gt.t[0], gt.t[-1]))
     return np.hypot(x - truth.x, y - truth.y)
-
-
-def _compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array(
-        [pose[0] + c * delta[0] - s * delta[1], pose[1] + s * delta[0] + c * delta[1],
-         math.remainder(pose[2] + delta[2], math.tau)]
-    )  # fmt: skip

@@ -8,7 +8,6 @@ outputs the EKF pose at the radar's usual scan times.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -17,7 +16,7 @@ import numpy as np
 from fusion.ekf import EkfParams, FallbackEkf
 from fusion.ekf import Sensor as EkfSensor
 from fusion.health import HealthEvent, HealthMonitor, Stream
-from fusion.supervisor import OutputMode, SupervisedPose, Supervisor
+from fusion.supervisor import SupervisedPose, Supervisor
 from radarslam.types import (
     GnssFix,
     GnssPosition,
@@ -151,11 +150,3 @@ class RateBlock:
         )
         self.values, self.sigmas, self.start = [], [], None
         return block
-
-
-def mode_times(outputs: list[SupervisedPose]) -> dict[str, float]:
-    """Seconds spent in each output mode (each pose holds its mode until the next one)."""
-    out = {m.value: 0.0 for m in OutputMode}
-    for a, b in itertools.pairwise(outputs):
-        out[a.mode.value] += b.pose.t - a.pose.t
-    return out
