@@ -208,7 +208,11 @@ class StreamBuffer(Generic[S]):
 
 
 def wheel_path(
-    gyro: Sequence[GyroSample], odometer: Sequence[OdometerSample], t0: float, t1: float
+    gyro: Sequence[GyroSample],
+    odometer: Sequence[OdometerSample],
+    t0: float,
+    t1: float,
+    bias: float = 0.0,
 ) -> np.ndarray:
     """Relative pose (dx, dy, dyaw) of t1 in the frame of t0, driven along the wheels' path.
 
@@ -217,7 +221,7 @@ def wheel_path(
     """
     steps = np.linspace(t0, t1, max(2, int(np.ceil((t1 - t0) / PATH_STEP_S)) + 1))
     g_t = np.array([s.t for s in gyro])
-    rate = np.interp(steps, g_t, np.array([s.yaw_rate for s in gyro]))
+    rate = np.interp(steps, g_t, np.array([s.yaw_rate for s in gyro])) - bias
     o_t = np.array([s.t for s in odometer])
     dist = np.interp(steps, o_t, np.array([s.distance for s in odometer]))
     dt = np.diff(steps)

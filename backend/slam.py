@@ -21,6 +21,7 @@ import numpy as np
 
 from backend.association import AssociationParams, DataAssociator, LandmarkMap
 from backend.graph import Kernel, Mode, PoseGraph
+from backend.gyro_bias import BiasCheck, GyroBiasParams, GyroBiasTracker
 from backend.preintegration import (
     SampleGapError,
     StreamBuffer,
@@ -38,7 +39,6 @@ from radarslam.types import (
     wrap_angle,
 )
 
-GYRO_BIAS_SIGMA = 1e-3  # rad/s: the graph estimates no bias, so its yaw factors allow for one
 ODOMETER_SCALE_SIGMA = 0.02  # relative distance error (scale error and mild slip)
 STILL_DISTANCE = 0.05  # m between keyframes below which the vehicle counts as standing
 STILL_SIGMA = 0.02  # m: how still "standing" is
@@ -63,6 +63,12 @@ NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covarianc
 TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
 ANCHOR_RESIDUAL_SIGMA = 1.0  # m: dead reckoning error allowed in the anchor fit's gate
 LANDMARK_RADIUS = 60.0  # m: the trees near the vehicle take part in the association
+LOOP_GATE = 16.27  # chi-square, 3 dof, p = 0.999: a loop against the predicted relative pose
+LOOP_ITERATIONS = 5
+# The radar's PSR-based covariances are optimistic: the gate doubles the pose sigmas. On a 5-minute
+# simulated orchard, radar only, that let 4 of 5 verified loops in (all right; ATE 11.4 -> 6.2 m),
+# 1x only 1, and 16x a wrong one too.
+LOOP_GATE_INFLATION = 4.0
 
 
 @dataclass(frozen=True)
@@ -76,10 +82,12 @@ class BackendParams:
     odometry_kernel: Kernel = Kernel.HUBER
     gnss_kernel: Kernel = Kernel.CAUCHY
     landmark_kernel: Kernel = Kernel.CAUCHY
-    # The graph estimates no gyro bias, so a bias step outvotes the radar and GNSS; a robust
-    # kernel rescues that but, on clean 10-minute orchards, discounts the gyro exactly when the
-    # radar is wrong (U-turns): radar+gyro+odometer ATE 1.4 m plain, 4.3 m Huber, 2.9 m Huber(4).
+    # Bias steps are followed by `gyro_bias`; a robust gyro kernel would discount the gyro exactly
+    # when the radar is wrong (U-turns): radar+gyro+odometer ATE 1.4 m plain, 4.3 m Huber.
     gyro_kernel: Kernel = Kernel.NONE
+    loop_kernel: Kernel = Kernel.CAUCHY
+    track_gyro_bias: bool = True
+    gyro_bias: GyroBiasParams = field(default_factory=GyroBiasParams)
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)
     late_buffer_s: float = 0.3
     anchor_min_spread: float = 10.0
@@ -98,6 +106,16 @@ class Keyframe:
     fixes: list[GnssPosition] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class LoopConstraint:
+    """A verified place match: pose j in the frame of the older keyframe i."""
+
+    i: int
+    j: int
+    delta: tuple[float, float, float]  # (dx, dy, dyaw)
+    covariance: np.ndarray  # 3x3 over (dx, dy, dyaw) in the frame of i
+
+
 @dataclass
 class Counters:
     keyframes: int = 0
@@ -110,6 +128,9 @@ class Counters:
     gnss_rejected: int = 0
     landmark_factors: int = 0
     landmarks: int = 0
+    gyro_bias_steps: int = 0
+    loop_closures: int = 0
+    loops_rejected: int = 0  # verified matches the predicted relative pose contradicts
 
 
 class RadarSlam:
@@ -119,6 +140,7 @@ class RadarSlam:
         self.gyro: StreamBuffer[GyroSample] = StreamBuffer(params.late_buffer_s)
         self.odometer: StreamBuffer[OdometerSample] = StreamBuffer(params.late_buffer_s)
         self.associator = DataAssociator(params.association)
+        self.gyro_bias = GyroBiasTracker(params.gyro_bias)
         self.counters = Counters()
         self.now = -math.inf
         self._pending: deque[Keyframe] = deque()
@@ -135,6 +157,8 @@ class RadarSlam:
         self._landmark_sightings: dict[int, int] = {}
         self._landmark_xy: dict[int, np.ndarray] = {}
         self.associations: list[tuple[int, int, int]] = []  # (keyframe, observation, landmark)
+        self._loops: list[LoopConstraint] = []  # waiting for their newer keyframe
+        self.loops: list[LoopConstraint] = []  # in the graph
         self.observed: dict[int, LandmarkObservations] = {}  # trees of keyframes in the graph
         self.estimates: list[PoseEstimate] = []  # the online output, one per keyframe
 
@@ -162,6 +186,39 @@ class RadarSlam:
         self._pending.append(Keyframe(index, t, radar, trees))
         self.now = max(self.now, t)
         return self.advance()
+
+    def observe_pair(self, radar: RelativePose) -> BiasCheck | None:
+        """A radar pair as it arrives (ahead of the keyframes): checks the gyro bias against it."""
+        if not (self.p.track_gyro_bias and self.p.use_gyro and self.p.use_radar and radar.valid):
+            return None
+        samples = self.gyro.window(radar.t0, radar.t1)
+        if len(samples) < 2 or samples[-1].t < radar.t1:
+            return None
+        try:
+            gyro = integrate_yaw(samples, radar.t0, radar.t1)
+        except SampleGapError:
+            return None
+        check = self.gyro_bias.observe(
+            radar.t0, radar.t1, gyro, (radar.dyaw, float(radar.covariance[2, 2]))
+        )
+        self.counters.gyro_bias_steps = self.gyro_bias.steps
+        return check
+
+    def near_latest(self, i: int, radius: float) -> bool:
+        """Whether keyframe i may lie within `radius` (m, plus 3 sigma) of the latest estimate;
+        True when either is not known yet."""
+        if not self.estimates or not self.graph.has_pose(i):
+            return True
+        last = self.estimates[-1]
+        sigma = math.sqrt(max(float(np.trace(last.covariance[:2, :2])), 0.0))
+        if not math.isfinite(sigma):
+            return True
+        x, y, _ = self.graph.estimate_pose(i)
+        return math.hypot(x - last.x, y - last.y) <= radius + 3.0 * sigma
+
+    def add_loop(self, loop: LoopConstraint) -> None:
+        """A loop closure; it enters the graph with keyframe j, if the prediction agrees."""
+        self._loops.append(loop)
 
     def reseed(self, prior: PoseEstimate) -> None:
         """The next keyframe starts at `prior` (the EKF's pose after a fallback), as a prior."""
@@ -216,8 +273,11 @@ class RadarSlam:
         self._add_gnss_factors(kf, guess, pose_cov)
         if self.p.use_landmarks and kf.trees is not None and len(kf.trees):
             self._add_trees(kf, guess, pose_cov)
+        closed = self._add_loops(kf, guess, pose_cov)
         self._recent.append(kf)
-        self.graph.update()
+        # A loop's residual is the whole drift: a robust kernel weighs it down at first, so
+        # iSAM2 gets a few more relinearizing steps to pull the loop in.
+        self.graph.update(LOOP_ITERATIONS if closed else 0)
         return self._estimate(kf, guess)
 
     def _estimate(self, kf: Keyframe, guess: np.ndarray) -> PoseEstimate:
@@ -257,7 +317,7 @@ class RadarSlam:
             return np.array([prev.motion[0], prev.motion[1], turn])
         if dyaw is not None:
             gyro, wheels = self.gyro.window(prev.t, kf.t), self.odometer.window(prev.t, kf.t)
-            return wheel_path(gyro, wheels, prev.t, kf.t)
+            return wheel_path(gyro, wheels, prev.t, kf.t, self.gyro_bias.bias_at(kf.t))
         return np.array([distance[0] * math.cos(turn / 2), distance[0] * math.sin(turn / 2), turn])
 
     def _add_motion_factors(self, prev: Keyframe, kf: Keyframe) -> None:
@@ -319,7 +379,7 @@ class RadarSlam:
         except SampleGapError:
             self.counters.sensor_gaps += 1
             return None
-        return dyaw, var + (GYRO_BIAS_SIGMA * (kf.t - prev.t)) ** 2
+        return self.gyro_bias.compensate(prev.t, kf.t, dyaw, var)
 
     def _distance(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
         samples = self.odometer.window(prev.t, kf.t)
@@ -472,6 +532,45 @@ class RadarSlam:
         self.observed[kf.index] = t
         self.counters.landmark_factors += 1
 
+    def _add_loops(self, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray) -> int:
+        """The loops ending at this keyframe that pass the gate; returns how many."""
+        closed = 0
+        ready = [loop for loop in self._loops if loop.j <= kf.index]
+        self._loops = [loop for loop in self._loops if loop.j > kf.index]
+        for loop in ready:
+            if loop.j != kf.index or not self.graph.has_pose(loop.i):
+                self.counters.loops_rejected += 1  # its keyframe is gone (or never made)
+            elif self._loop_consistent(loop, guess, pose_cov):
+                self.graph.add_odometry(
+                    loop.i, loop.j, loop.delta, loop.covariance, self.p.loop_kernel
+                )
+                self.loops.append(loop)
+                self.counters.loop_closures += 1
+                closed += 1
+            else:
+                self.counters.loops_rejected += 1
+        return closed
+
+    def _loop_consistent(self, loop: LoopConstraint, guess: np.ndarray, pose_cov: np.ndarray):
+        """Mahalanobis gate of the loop against the current estimates of its two poses.
+
+        Both absolute covariances are added, which bounds their relative one from above: in
+        aliased places (orchard rows) only a drift this large lets a wrong match through.
+        """
+        old = np.array(self.graph.estimate_pose(loop.i))
+        predicted = between(old, guess)
+        rotation = _frame_rotation_3(old[2])
+        prior = rotation.T @ (self._covariance_of(loop.i) + pose_cov) @ rotation
+        cov = LOOP_GATE_INFLATION * prior + loop.covariance
+        error = np.array(loop.delta) - predicted
+        error[2] = wrap_angle(error[2])
+        return float(error @ np.linalg.solve(cov, error)) <= LOOP_GATE
+
+    def _covariance_of(self, i: int) -> np.ndarray:
+        if self.p.mode is Mode.ONLINE:
+            return self.graph.marginal_covariance(i)
+        return np.diag(BATCH_POSE_VARIANCES)
+
     def _predicted_covariance(self, kf: Keyframe) -> np.ndarray:
         """The last keyframe's marginal plus this step's motion noise (online); a fixed guess
         in batch mode, where no marginal is computed while the graph grows."""
@@ -511,6 +610,10 @@ class RadarSlam:
         # sorted by key, committed ones first.
         return np.array([self._times[i] for i in ids]), self.graph.all_poses()[: len(ids)]
 
+    def closed_loops(self) -> list[tuple[float, float, tuple[float, float, float]]]:
+        """(time of i, time of j, pose j in the frame of i) of every loop factor in the graph."""
+        return [(self._times[lp.i], self._times[lp.j], lp.delta) for lp in self.loops]
+
     def recent_landmarks(self) -> np.ndarray:
         """[m, 2] tree positions as last refreshed for the association (cheap, for display)."""
         return np.array(list(self._landmark_xy.values())).reshape(-1, 2)
@@ -547,6 +650,19 @@ def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
             float(wrap_angle(pose[2] + delta[2])),
         ]
     )
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pose b in the frame of pose a, both (x, y, yaw)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
+
+
+def _frame_rotation_3(yaw: float) -> np.ndarray:
+    """World (x, y, yaw) to the frame of a pose with this yaw, as a 3x3 rotation."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def anchor_transform(

@@ -48,6 +48,7 @@ TARGET_MINUTES = 30.0
 MAX_ERROR_TARGETS = {"gnss_outage_120s": 1.0, "radar_blackout_30s": 2.0}  # m, supervised
 LATENCY_TARGETS = {"gnss_multipath": 1.0, "radar_blackout_30s": 1.0, "gyro_bias_step": 10.0}
 MULTIPATH_ATE_RISE = 0.10
+NEES_SHARE = 0.90
 
 
 def unit_costs(out: Path) -> tuple[list[float], list[float]]:
@@ -154,6 +155,21 @@ def print_targets(rows: list[dict]) -> None:
     for scenario, limit in LATENCY_TARGETS.items():
         value = worst(rows, scenario, "detect_latency_s")
         check(f"{scenario} detection latency", value, limit, "s", scenario)
+    print_consistency(rows)
+
+
+def print_consistency(rows: list[dict]) -> None:
+    """The EKF's NEES inside its 95 % bounds for >= 90 % of every run."""
+    shares = [r["nees_in_bounds"] for r in rows if r["estimator"] == "ekf"]
+    if not shares:
+        print("  n/a   EKF NEES (add ekf to --estimators)")
+        return
+    low = min(float("-inf") if v is None else v for v in shares)
+    status = "PASS" if low >= NEES_SHARE else "FAIL"
+    print(
+        f"  {status}  EKF NEES inside its 95 % bounds: worst run {100 * low:.0f} % of the time "
+        f"(target >= {100 * NEES_SHARE:.0f} %)"
+    )
 
 
 def main() -> None:

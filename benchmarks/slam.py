@@ -6,6 +6,11 @@ alignment, of the online output), KITTI drift, tree map RMSE, association precis
 speed. It also prints the ATE of the GNSS fixes alone, and the ATE with multipath jumps of 30 m
 on about 5 % of the fixes against the clean run.
 
+Under each row, the run's time per scan by stage (wall time, exclusive: a stage called from
+another counts for itself): bag reading, radar front-end, tree landmarks, loop closures, factor
+graph, EKF, health monitor, supervisor, output files, and the rest of the pipeline. The timers
+wrap the stages' public methods: about 0.4 us per call, a million calls in a 10-minute run.
+
     python benchmarks/slam.py [--minutes M] [--radar k2pi|navtech|all]
                               [--scenario orchard|urban|all]
 """
@@ -23,12 +28,16 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"  # one core, before numpy loads
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
+import importlib  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+import radarslam.slam  # noqa: E402
 from radarslam.config import (  # noqa: E402
     RadarKind,
     RadarOptions,
@@ -38,7 +47,7 @@ from radarslam.config import (  # noqa: E402
 )
 from radarslam.datasets import open_dataset  # noqa: E402
 from radarslam.simulation import simulate  # noqa: E402
-from radarslam.slam import GnssConverter, dataset_datum, run_slam  # noqa: E402
+from radarslam.slam import GnssConverter, dataset_datum  # noqa: E402
 from radarslam.types import GnssFix, GroundTruthPose  # noqa: E402
 from sim.scenarios import ScenarioName  # noqa: E402
 from sim.sensors import GnssParams  # noqa: E402
@@ -56,6 +65,95 @@ CONSUMER_GNSS = GnssParams(rate_hz=1.0, noise_sigma=2.0, multipath_events_per_mi
 MULTIPATH_GNSS = GnssParams(
     rate_hz=1.0, noise_sigma=2.0, multipath_events_per_min=0.75, multipath_jump_m=(30.0, 30.0)
 )
+
+
+# stage: (module, class, methods); a stage's own time excludes the other stages it calls, but
+# loop closures keep the registrations they run (the odometry front-end's) as their own.
+STAGES = {
+    "front-end": ("frontend.odometry", "RadarOdometry", ["process"]),
+    "landmarks": ("radarslam.landmarks", "LandmarkExtractor", ["push"]),
+    "loops": ("radarslam.loops", "LoopDetector", ["push"]),
+    "back-end": ("backend.slam", "RadarSlam", [
+        "add_gyro", "add_odometer", "add_gnss", "add_scan", "add_loop", "observe_pair", "reseed",
+        "advance", "finish", "smoothed", "landmark_map", "landmark_covariances",
+    ]),
+    "EKF": ("fusion.ekf", "FallbackEkf", [
+        "process_gyro", "process_odometer", "process_gnss", "clone", "update_relative",
+        "update_landmarks", "seed", "predict_to", "pose", "pose_at",
+    ]),
+    "health": ("fusion.health", "HealthMonitor", [
+        "observe", "observe_gyro", "observe_odometer", "observe_gnss", "observe_radar_odometry",
+        "observe_scan", "report_nis", "report_check", "tick", "state",
+    ]),
+    "supervisor": ("radarslam.supervision", "SupervisionRig", [
+        "gyro", "odometer", "gnss", "scan", "graph", "tick", "prior_for_graph",
+    ]),
+    "bag": ("radarslam.datasets.rosbag", "BagDataset", ["summary"]),
+}  # fmt: skip
+OPAQUE = {"loops"}
+
+
+class StageTimer:
+    """Exclusive wall time per stage, from wrappers installed on the stages' classes."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self._inner: list[float] = []  # time spent in nested stages, per open call
+        self._opaque = 0
+
+    def install(self) -> None:
+        for stage, (module, name, methods) in STAGES.items():
+            try:
+                cls = getattr(importlib.import_module(module), name)
+            except (ImportError, AttributeError):
+                continue  # a stage this version of the pipeline does not have
+            for method in methods:
+                if hasattr(cls, method):
+                    setattr(cls, method, self._timed(stage, getattr(cls, method)))
+        reader = importlib.import_module("radarslam.datasets.rosbag").BagDataset
+        reader.records = self._timed_iterator("bag", reader.records)
+        radarslam.slam.write_outputs = self._timed("outputs", radarslam.slam.write_outputs)
+
+    def reset(self) -> None:
+        self.seconds.clear()
+
+    def _timed(self, stage: str, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            if self._opaque:
+                return fn(*args, **kwargs)
+            self._opaque += stage in OPAQUE
+            self._inner.append(0.0)
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                elapsed = time.perf_counter() - start
+                self.seconds[stage] += elapsed - self._inner.pop()
+                if self._inner:
+                    self._inner[-1] += elapsed
+                self._opaque -= stage in OPAQUE
+
+        return timed
+
+    def _timed_iterator(self, stage: str, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            items = iter(fn(*args, **kwargs))
+            step = self._timed(stage, lambda: next(items, StopIteration))
+            while (item := step()) is not StopIteration:
+                yield item
+
+        return timed
+
+    def line(self, total: float, scans: int) -> str:
+        parts = sorted(self.seconds.items(), key=lambda kv: -kv[1])
+        other = total - sum(self.seconds.values())
+        cells = [f"{name} {1000 * s / scans:.1f}" for name, s in parts if s > 0]
+        return "ms/scan: " + ", ".join([*cells, f"other {1000 * other / scans:.1f}"])
+
+
+TIMER = StageTimer()
 
 
 def simulated(folder: Path, scenario: ScenarioName, radar: RadarKind, minutes: float, gnss):
@@ -84,8 +182,9 @@ def gnss_alone_ate(bag: Path) -> float:
 
 
 def run(bag: Path, sensors: list[Sensor], folder: Path) -> tuple[dict, float, int]:
+    TIMER.reset()
     start = time.perf_counter()
-    out = run_slam(bag, folder / "out", SlamConfig(sensors=sensors), force=True)
+    out = radarslam.slam.run_slam(bag, folder / "out", SlamConfig(sensors=sensors), force=True)
     return out.metrics or {}, time.perf_counter() - start, out.scans
 
 
@@ -112,6 +211,7 @@ def table(scenario: ScenarioName, radar: RadarKind, minutes: float) -> None:
                 f"{fmt(m.get('map_rmse'), '7.3f')} {fmt(m.get('association_precision'), '7.2%')} "
                 f"{scans / seconds:8.1f} {60 * minutes / seconds:11.1f}"
             )
+            print(f"      {TIMER.line(seconds, scans)}")
         jumpy = simulated(folder, scenario, radar, minutes, MULTIPATH_GNSS)
         m, _, _ = run(jumpy, COMBINATIONS["all"], folder)
         clean = ate["all"]
@@ -128,6 +228,7 @@ def main() -> None:
     parser.add_argument("--radar", default="all", choices=["all", "k2pi", "navtech"])
     parser.add_argument("--scenario", default="all", choices=["all", "orchard", "urban"])
     args = parser.parse_args()
+    TIMER.install()
     radars = [RadarKind.K2PI, RadarKind.NAVTECH] if args.radar == "all" else [RadarKind(args.radar)]
     scenarios = (
         [ScenarioName.ORCHARD, ScenarioName.URBAN]

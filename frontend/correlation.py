@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -14,6 +14,8 @@ PSR_EXCLUDE = 2  # bins around the peak left out of the side-lobe statistics
 class Peak:
     shift: np.ndarray  # sub-bin shift per axis, signed, in bins
     psr: float  # (peak - mean of side lobes) / their std
+    # The circular correlation the peak was found in, kept by reference for diagnostics.
+    surface: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 def normalised_cross_power(a_hat: np.ndarray, b_hat: np.ndarray) -> np.ndarray:
@@ -43,7 +45,7 @@ def find_peak(surface: np.ndarray) -> Peak:
         offset = parabolic_offset(*(float(surface[s]) for s in sample))
         signed = i if i <= n // 2 else i - n
         shift[axis] = signed + offset
-    return Peak(shift, peak_to_sidelobe(surface, index))
+    return Peak(shift, peak_to_sidelobe(surface, index), surface)
 
 
 def peak_to_sidelobe(surface: np.ndarray, index: tuple) -> float:
@@ -80,7 +82,7 @@ def refine(cross: np.ndarray, coarse: Peak, factor: int) -> Peak:
     centre = np.round(coarse.shift)
     fine = upsampled_correlation(cross, centre, factor)
     best = np.array(np.unravel_index(int(np.argmax(fine)), fine.shape))
-    return Peak(centre + (best - factor) / factor, coarse.psr)
+    return Peak(centre + (best - factor) / factor, coarse.psr, coarse.surface)
 
 
 def phase_correlate_axis(a: np.ndarray, b: np.ndarray, axis: int = -1, upsample: int = 100) -> Peak:

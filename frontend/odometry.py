@@ -16,8 +16,14 @@ from scipy import fft as sfft
 
 from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache, rotate_polar
-from frontend.rotation import RotationEstimator, RotationMethod, SignatureGrid, radial_taper
-from frontend.translation import TranslationCorrelator
+from frontend.rotation import (
+    RotationEstimate,
+    RotationEstimator,
+    RotationMethod,
+    SignatureGrid,
+    radial_taper,
+)
+from frontend.translation import TranslationCorrelator, TranslationEstimate
 from radarslam.types import PolarScan, PowerEncoding, RelativePose, Window
 
 ROTATION_MAP_PIXELS = 512
@@ -67,6 +73,20 @@ class _Frame:
     image_hat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # windowed map spectrum
     signature: np.ndarray = field(default_factory=lambda: np.zeros(0))
     empty: bool = True
+
+
+@dataclass(frozen=True)
+class PairDiagnostics:
+    """What one registration computed, by reference: nothing is copied or recomputed."""
+
+    pair: RelativePose
+    rotation: RotationEstimate  # .correlation: the theta correlation
+    translation: TranslationEstimate  # .surface: the translation correlation surface
+    cell_size: float  # m per cell of the translation surface
+
+
+def _same_motion(a: RelativePose, b: RelativePose) -> bool:
+    return (a.t0, a.t1, a.dx, a.dy, a.dyaw) == (b.t0, b.t1, b.dx, b.dy, b.dyaw)
 
 
 def _velocity(rel: RelativePose) -> tuple[float, float, float]:
@@ -128,6 +148,7 @@ class RadarOdometry:
         self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
         self.previous: _Frame | None = None
         self.velocity = STILL
+        self._registrations: list[PairDiagnostics] = []  # of the latest scan (retries included)
 
     def _map(self, frame: _Frame, rotation: float = 0.0) -> np.ndarray:
         """Cartesian map of a frame, de-skewed when its velocity is known, drawn rotated by phi."""
@@ -236,7 +257,19 @@ class RadarOdometry:
             not (prev.empty or cur.empty) and np.isfinite(quality) and quality >= self.p.min_psr
         )
         cov = self._covariance(rot.psr, trans.psr)
-        return RelativePose(prev.t, cur.t, trans.dx, trans.dy, yaw, cov, quality, valid)
+        rel = RelativePose(prev.t, cur.t, trans.dx, trans.dy, yaw, cov, quality, valid)
+        self._remember(PairDiagnostics(rel, rot, trans, self.translation.cell_size))
+        return rel
+
+    def _remember(self, registration: PairDiagnostics) -> None:
+        if self._registrations and self._registrations[-1].pair.t1 != registration.pair.t1:
+            self._registrations.clear()  # a new scan: the older correlations can go
+        self._registrations.append(registration)
+
+    def diagnostics(self, rel: RelativePose) -> PairDiagnostics | None:
+        """The correlations behind `rel`, a pair the latest `process` call returned (possibly
+        with another validity or quality), or None."""
+        return next((r for r in reversed(self._registrations) if _same_motion(r.pair, rel)), None)
 
     def _covariance(self, rot_psr: float, trans_psr: float) -> np.ndarray:
         """One bin (angle) or one cell (position) at the minimum PSR, shrinking as 1/PSR."""

@@ -15,7 +15,7 @@ Maps are tapered by a radially symmetric window, so the window itself favours no
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
@@ -44,6 +44,23 @@ class SignatureGrid:
 class RotationEstimate:
     angle: float  # rad, in [-pi/2, pi/2)
     psr: float  # peak-to-sidelobe ratio of the theta correlation
+    # The theta correlation per circular shift bin (a reference, for diagnostics): see
+    # `correlation_curve`.
+    correlation: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+def correlation_curve(correlation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(yaw in degrees, ascending over [-90, 90); correlation) of a theta correlation.
+
+    Bin i of the circular correlation is a map shift of s = i (i <= n/2) or i - n bins of
+    180/n degrees, i.e. a yaw of -s * 180/n (the sign as in `RotationEstimator.estimate`). This is
+    the map rotation, before any `frontend.odometry.undistort_yaw` correction.
+    """
+    n = len(correlation)
+    index = np.arange(n)
+    yaw = -np.where(index <= n // 2, index, index - n) * (180.0 / n)
+    order = np.argsort(yaw, kind="stable")
+    return yaw[order], np.asarray(correlation)[order]
 
 
 def radial_taper(n: int, flat: float = 0.75, edge: float = 0.97) -> np.ndarray:
@@ -108,8 +125,14 @@ class RotationEstimator:
                 np.log1p(np.maximum(previous, 0)), np.log1p(np.maximum(current, 0))
             )
             shift, psr = peak.shift[1], peak.psr
+            curve = None if peak.surface is None else _row_through(peak.surface, peak.shift[0])
         else:
             peak = phase_correlate_axis(previous, current, axis=1)
-            shift, psr = peak.shift[0], peak.psr
+            shift, psr, curve = peak.shift[0], peak.psr, peak.surface
         # The scene turns the other way in the sensor frame: a map shift of -phi is a yaw of +phi.
-        return RotationEstimate(float(-shift * np.pi / self.grid.n_theta), psr)
+        return RotationEstimate(float(-shift * np.pi / self.grid.n_theta), psr, curve)
+
+
+def _row_through(surface: np.ndarray, row_shift: float) -> np.ndarray:
+    """The theta correlation of a (log-gamma, theta) surface at the peak's scale shift."""
+    return surface[round(row_shift) % surface.shape[0]]

@@ -7,7 +7,7 @@ the frame of scan k.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import fft as sfft
@@ -20,6 +20,21 @@ class TranslationEstimate:
     dx: float  # m, longitudinal, frame of the previous scan
     dy: float  # m, lateral
     psr: float
+    # The circular correlation surface (a reference, for diagnostics): see `centred_surface`.
+    surface: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+def centred_surface(surface: np.ndarray, half: int) -> np.ndarray:
+    """The (2 half + 1)^2 shifts around zero of a circular correlation surface, drawn like a PPI
+    map: zero shift at the centre pixel, +dx (forward) up, +dy (left) to the left.
+
+    Surface bin (i, j) is a shift of (i, j) cells (modulo the size), so row r of the result is a
+    shift of dx = half - r cells and column c one of dy = half - c cells. `half` is clipped so
+    that no shift appears twice.
+    """
+    half = min(half, (min(surface.shape) - 1) // 2)
+    steps = half - np.arange(2 * half + 1)
+    return surface[np.ix_(steps % surface.shape[0], steps % surface.shape[1])]
 
 
 class TranslationCorrelator:
@@ -41,5 +56,8 @@ class TranslationCorrelator:
         surface = sfft.irfft2(cross, s=self.taper.shape, workers=1)
         peak = find_peak(surface)
         return TranslationEstimate(
-            float(peak.shift[0] * self.cell_size), float(peak.shift[1] * self.cell_size), peak.psr
+            float(peak.shift[0] * self.cell_size),
+            float(peak.shift[1] * self.cell_size),
+            peak.psr,
+            surface,
         )

@@ -62,7 +62,9 @@ The core does no I/O; the pipeline feeds time-ordered records and calls `tick` a
 
 from __future__ import annotations
 
+import itertools
 import math
+import statistics
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -75,6 +77,7 @@ from scipy.stats import chi2
 from radarslam.types import FixStatus, GnssFix, GyroSample, OdometerSample, RelativePose
 
 TIME_EPS = 1e-9  # s: slack on time comparisons, so that a gap of exactly the limit is not over it
+IDLE_MARGIN = 1e-6  # s: judging is skipped until this long before a silence or state deadline
 RATE_SAMPLES = 21  # message times kept for the median interval (20 intervals)
 RATE_REFRESH = 10  # messages between refreshes of the median interval
 MIN_RATE_INTERVALS = 3  # intervals needed before the rate-based checks (late, min rate) run
@@ -115,6 +118,7 @@ class Check(StrEnum):
     COVARIANCE = "covariance"
     INVALID = "invalid"
     QUALITY = "quality"
+    BIAS = "bias"  # reported by an outside detector, e.g. the back-end's gyro bias tracker
 
 
 @dataclass(frozen=True)
@@ -247,10 +251,21 @@ def horizontal_sigma(covariance: tuple[float, ...]) -> float:
     return float(np.sqrt(max(np.linalg.eigvalsh(east_north)[-1], 0.0)))
 
 
-def _nan_detail(values: np.ndarray | None) -> str | None:
-    if values is None or np.all(np.isfinite(values)):
+Values = tuple[float, ...]  # a message's checked values (plain floats: per-sample numpy is slow)
+
+
+def _values(values: np.ndarray | float | None) -> Values | None:
+    return None if values is None else tuple(np.atleast_1d(np.asarray(values, float)).tolist())
+
+
+def _finite(values: Values) -> bool:
+    return all(map(math.isfinite, values))
+
+
+def _nan_detail(values: Values | None) -> str | None:
+    if values is None or _finite(values):
         return None
-    return f"non-finite value {values.tolist()}"
+    return f"non-finite value {list(values)}"
 
 
 class _Liveness:
@@ -272,7 +287,8 @@ class _Liveness:
         if len(self._times) > MIN_RATE_INTERVALS and (
             math.isnan(self.interval) or self._count % RATE_REFRESH == 0
         ):
-            self.interval = float(np.median(np.diff(np.asarray(self._times))))
+            # The same value as np.median(np.diff(times)), without numpy's per-call cost.
+            self.interval = statistics.median([b - a for a, b in itertools.pairwise(self._times)])
 
     @property
     def rate_hz(self) -> float:
@@ -292,6 +308,12 @@ class _Liveness:
             )
         return {Check.TIMEOUT: None, Check.LATE: late}
 
+    def quiet_until(self, start: float, p: SensorHealthParams) -> float:
+        """A time before which `silence` surely finds neither a timeout nor a late message."""
+        late = p.late_periods * self.interval  # nan: never late
+        limit = p.timeout_s if math.isnan(late) else min(p.timeout_s, late)
+        return (self.last_t if self.last_t is not None else start) + limit - IDLE_MARGIN
+
     def rate_detail(self, min_rate_hz: float) -> str | None:
         if min_rate_hz > 0 and self.rate_hz < min_rate_hz:
             return f"rate {self.rate_hz:.2f} Hz below {min_rate_hz:g} Hz"
@@ -304,19 +326,19 @@ class _StuckDetector:
     def __init__(self, count: int) -> None:
         self.count = count
         self.run = 0
-        self._last: np.ndarray | None = None
+        self._last: Values | None = None
 
-    def add(self, values: np.ndarray | None) -> str | None:
-        if self.count == 0 or values is None or not np.all(np.isfinite(values)):
+    def add(self, values: Values | None) -> str | None:
+        if self.count == 0 or values is None or not _finite(values):
             self.run, self._last = 0, None
             return None
-        if self._last is not None and np.array_equal(values, self._last):
+        if values == self._last:
             self.run += 1
         else:
-            self.run, self._last = 1, values.copy()
+            self.run, self._last = 1, values
         if self.run < self.count:
             return None
-        return f"value {values.tolist()} identical for {self.run} samples"
+        return f"value {list(values)} identical for {self.run} samples"
 
 
 class _NisWindow:
@@ -370,6 +392,11 @@ class _QualityWindow:
         return f"mean quality {mean:.2f} over {n} pairs below {self.min_quality:g}"
 
 
+def _why(faults: Mapping[Check, str]) -> str:
+    """A transition's reason: the active evidence (built only when a transition happens)."""
+    return "; ".join(f"{k}: {v}" for k, v in faults.items())
+
+
 @dataclass
 class _Machine:
     """The hysteretic state machine; `since` is when the current state was entered."""
@@ -383,20 +410,20 @@ class _Machine:
     ) -> tuple[HealthState, str] | None:
         """The next state and its reason, or None when the state stays."""
         if faults:
-            return self._when_bad("; ".join(f"{k}: {v}" for k, v in faults.items()), faults, now, p)
+            return self._when_bad(faults, now, p)
         return self._when_good(now, p)
 
     def _when_bad(
-        self, why: str, faults: Mapping[Check, str], now: float, p: SensorHealthParams
+        self, faults: Mapping[Check, str], now: float, p: SensorHealthParams
     ) -> tuple[HealthState, str] | None:
         if Check.TIMEOUT in faults and self.state is not HealthState.FAILED:
-            return HealthState.FAILED, why
+            return HealthState.FAILED, _why(faults)
         if self.state is HealthState.OK:
-            return HealthState.DEGRADED, why
+            return HealthState.DEGRADED, _why(faults)
         if self.state is HealthState.RECOVERING:
-            return self.came_from, f"relapse: {why}"
+            return self.came_from, f"relapse: {_why(faults)}"
         if self.state is HealthState.DEGRADED and now - self.since >= p.fail_after_s - TIME_EPS:
-            return HealthState.FAILED, f"bad for {now - self.since:.2f} s: {why}"
+            return HealthState.FAILED, f"bad for {now - self.since:.2f} s: {_why(faults)}"
         return None
 
     def _when_good(self, now: float, p: SensorHealthParams) -> tuple[HealthState, str] | None:
@@ -423,6 +450,8 @@ class _Sensor:
     live: _Liveness = field(default_factory=_Liveness)
     machine: _Machine = field(default_factory=_Machine)
     faults: dict[Check, str] = field(default_factory=dict)
+    until: float = -math.inf  # ticks before then need not judge it (see idle_until)
+    judged_at: float = -math.inf
 
     def __post_init__(self) -> None:
         self.stuck = _StuckDetector(self.params.stuck_count)
@@ -437,15 +466,31 @@ class _Sensor:
             else:
                 self.faults[check] = detail
 
-    def on_message(self, t: float, values: np.ndarray | None) -> None:
+    def on_message(self, t: float, values: Values | None) -> None:
         self.live.add(t)
-        self.judge(
-            {
-                Check.NAN: _nan_detail(values),
-                Check.STUCK: self.stuck.add(values),
-                Check.RATE: self.live.rate_detail(self.params.min_rate_hz),
-            }
-        )
+        nan, stuck = _nan_detail(values), self.stuck.add(values)
+        rate = self.live.rate_detail(self.params.min_rate_hz)
+        if self.faults or nan or stuck or rate:  # else there is nothing to set or clear
+            self.judge({Check.NAN: nan, Check.STUCK: stuck, Check.RATE: rate})
+
+    def idle_until(self, start: float) -> float:
+        """A time before which a tick's judgement of this sensor changes nothing (-inf: none),
+        as long as no evidence comes: no silence evidence appears and no state's timer runs out.
+        A timed-out (so FAILED) sensor stays as it is until evidence comes, but for the gap in
+        its timeout detail, which `HealthMonitor.status` brings up to date."""
+        m, p = self.machine, self.params
+        if Check.TIMEOUT in self.faults and m.state is HealthState.FAILED:
+            return math.inf
+        if Check.TIMEOUT in self.faults or Check.LATE in self.faults:
+            return -math.inf
+        if bool(self.faults) != (m.state in (HealthState.DEGRADED, HealthState.FAILED)):
+            return -math.inf  # a transition is due
+        until = self.live.quiet_until(start, p)
+        if m.state is HealthState.DEGRADED:
+            until = min(until, m.since + p.fail_after_s - TIME_EPS - IDLE_MARGIN)
+        elif m.state is HealthState.RECOVERING:
+            until = min(until, m.since + p.recover_after_s - TIME_EPS - IDLE_MARGIN)
+        return until
 
 
 def _gnss_checks(fix: GnssFix, p: SensorHealthParams) -> dict[Check, str | None]:
@@ -482,6 +527,7 @@ class HealthMonitor:
         self._start = math.nan
         self._events: list[HealthEvent] = []
         self._drained = 0
+        self._ticked_at: float | None = None  # the clock at the latest tick
 
     # --- queries -------------------------------------------------------------------------------
 
@@ -502,6 +548,12 @@ class HealthMonitor:
 
     def status(self, sensor: str) -> SensorStatus:
         s = self._sensor(sensor)
+        if (
+            Check.TIMEOUT in s.faults
+            and self._ticked_at is not None
+            and s.judged_at < self._ticked_at
+        ):
+            s.judge(s.live.silence(self._ticked_at, self._start, s.params))  # as the ticks left it
         return SensorStatus(
             sensor=str(sensor),
             state=s.machine.state,
@@ -529,20 +581,20 @@ class HealthMonitor:
     def observe(self, sensor: str, t: float, values: np.ndarray | float | None = None) -> None:
         """A message of `sensor` at data time `t`; `values` are checked for NaN and stuck output
         (None for messages without values to check, like radar scans)."""
-        self._receive(sensor, t, values, {})
+        self._receive(sensor, t, _values(values), {})
 
     def observe_gyro(self, sample: GyroSample, sensor: str = Stream.GYRO) -> None:
-        self.observe(sensor, sample.t, sample.yaw_rate)
+        self._receive(sensor, sample.t, (float(sample.yaw_rate),), {})
 
     def observe_odometer(self, sample: OdometerSample, sensor: str = Stream.ODOMETER) -> None:
-        self.observe(sensor, sample.t, np.array([sample.distance, sample.speed]))
+        self._receive(sensor, sample.t, (float(sample.distance), float(sample.speed)), {})
 
     def observe_gnss(self, fix: GnssFix, sensor: str = Stream.GNSS) -> None:
         """A fix: NO_FIX, a low status and a large horizontal sigma are bad evidence."""
         checks = _gnss_checks(fix, self._sensor(sensor).params)
         values = None
         if fix.status != FixStatus.NO_FIX:
-            values = np.array([fix.latitude, fix.longitude, fix.altitude])
+            values = (float(fix.latitude), float(fix.longitude), float(fix.altitude))
         self._receive(sensor, fix.t, values, checks)
 
     def observe_radar_odometry(
@@ -556,7 +608,7 @@ class HealthMonitor:
             Check.INVALID: invalid,
             Check.QUALITY: self._sensor(sensor).quality.add(pose.quality),
         }
-        values = np.array([pose.dx, pose.dy, pose.dyaw]) if pose.valid else None
+        values = (float(pose.dx), float(pose.dy), float(pose.dyaw)) if pose.valid else None
         self._receive(sensor, pose.t1, values, checks)
 
     def observe_scan(self, t: float, sensor: str = Stream.RADAR) -> None:
@@ -571,14 +623,24 @@ class HealthMonitor:
         s.judge({Check.NIS: s.nis.add(float(nis), int(dof))})
         self._evaluate(str(sensor), s, now)
 
+    def report_check(self, sensor: str, t: float, check: Check, detail: str | None) -> None:
+        """Evidence from a detector outside the monitor: a detail sets `check`, None clears it."""
+        s = self._sensor(sensor)
+        now = self._advance(t)
+        s.judge({check: detail})
+        self._evaluate(str(sensor), s, now)
+
     def tick(self, now: float | None = None) -> None:
-        """Advance the clock to `now` (if later) and judge every sensor, silent ones included."""
+        """Advance the clock to `now` (if later) and judge every sensor, silent ones included
+        (skipping those whose judgement cannot change before a deadline, see `idle_until`)."""
         if now is not None:
             self._advance(now)
         if self._clock is None:
             return
+        self._ticked_at = self._clock
         for name, s in self._sensors.items():
-            self._evaluate(name, s, self._clock)
+            if self._clock >= s.until:  # else judging it would change nothing (most ticks)
+                self._judge(name, s, self._clock)
 
     # --- internals -----------------------------------------------------------------------------
 
@@ -602,17 +664,31 @@ class HealthMonitor:
         self,
         sensor: str,
         t: float,
-        values: np.ndarray | float | None,
+        values: Values | None,
         checks: Mapping[Check, str | None],
     ) -> None:
         s = self._sensor(sensor)
         now = self._advance(t)
-        array = None if values is None else np.atleast_1d(np.asarray(values, dtype=float))
-        s.on_message(t, array)
-        s.judge(checks)
+        s.on_message(t, values)
+        if checks:
+            s.judge(checks)
         self._evaluate(str(sensor), s, now)
 
     def _evaluate(self, name: str, s: _Sensor, now: float) -> None:
+        """Judge a sensor after new evidence, unless that cannot change anything (a standing
+        timeout always can: a message ends it)."""
+        until = s.idle_until(self._start)
+        if Check.TIMEOUT in s.faults or now >= until:
+            self._judge(name, s, now)
+        else:
+            s.until = until  # the message may have moved it (a new rate)
+
+    def _judge(self, name: str, s: _Sensor, now: float) -> None:
+        self._transitions(name, s, now)
+        s.judged_at, s.until = now, s.idle_until(self._start)
+
+    def _transitions(self, name: str, s: _Sensor, now: float) -> None:
+        """Silence evidence, then the state machine's transitions (as many as it takes)."""
         s.judge(s.live.silence(now, self._start, s.params))
         for _ in range(MAX_TRANSITIONS):
             step = s.machine.step(s.faults, now, s.params)

@@ -19,12 +19,22 @@ from radarslam.config import GraphMode, RadarKind, Sensor, SlamConfig
 from radarslam.dropout import DEFAULT_DURATION as DROPOUT_DURATION
 from radarslam.dropout import ESTIMATORS as DROPOUT_ESTIMATORS
 from radarslam.dropout import FAULTS_HELP as DROPOUT_FAULTS_HELP
+from radarslam.dropout import RERUN_HELP as DROPOUT_RERUN_HELP
 from radarslam.errors import ConfigError, RadarSlamError
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
 
 RerunOption = Annotated[
     str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
+]
+RerunEveryOption = Annotated[
+    int,
+    typer.Option(
+        "--rerun-every",
+        min=1,
+        help="with --rerun: log the radar images (polar scan, PPI or phaser map with the trees, "
+        "the pair's correlations) every N scans; poses and series every scan",
+    ),
 ]
 
 app = typer.Typer(
@@ -149,6 +159,7 @@ def odometry(
         bool, typer.Option(help="correct motion distortion (slower, more accurate)")
     ] = True,
     rerun: RerunOption = None,
+    rerun_every: RerunEveryOption = 1,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Radar-only odometry (Radon-Fourier rotation, phase-correlation translation)."""
@@ -158,7 +169,7 @@ def odometry(
 
     check_output(out, force)
     open_dataset(path)
-    with rerun_sink(rerun, f"odometry {path.name}") as sink:
+    with rerun_sink(rerun, f"odometry {path.name}", rerun_every) as sink:
         with progress_bar(f"odometry {method.value}") as update:
             result = run_odometry(path, out, method, mode, update, deskew, sink)
     flagged = f"{result.n_invalid} of {len(result.pairs)} pairs flagged invalid"
@@ -171,6 +182,7 @@ def landmarks(
     out: Annotated[Path, typer.Option("--out", help="CSV of trees per scan, robot frame")],
     json: Annotated[bool, typer.Option("--json", help="print the scores as JSON")] = False,
     rerun: RerunOption = None,
+    rerun_every: RerunEveryOption = 1,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """Tree landmarks per scan; with ground truth, also a map-frame tree list and its scores."""
@@ -180,7 +192,10 @@ def landmarks(
 
     check_output(out, force)
     open_dataset(path)
-    with rerun_sink(rerun, f"landmarks {path.name}") as sink, progress_bar("landmarks") as update:
+    with (
+        rerun_sink(rerun, f"landmarks {path.name}", rerun_every) as sink,
+        progress_bar("landmarks") as update,
+    ):
         result = run_landmarks(path, out, update, sink)
     observed = sum(len(o) for o in result.observations)
     typer.echo(f"wrote {out}: {observed} tree observations in {result.scans} scans")
@@ -190,12 +205,12 @@ def landmarks(
 
 
 @contextmanager
-def rerun_sink(target: str | None, name: str) -> Iterator:
+def rerun_sink(target: str | None, name: str, image_every: int = 1) -> Iterator:
     """The `--rerun` sink (a do-nothing one without the option); closed when the block ends."""
     from viz.rerun_log import make_sink
 
     try:
-        sink = make_sink(target, recording_name=name)
+        sink = make_sink(target, recording_name=name, image_every=image_every)
     except ValueError as exc:
         raise ConfigError(f"--rerun: {exc}") from None
     with sink:
@@ -221,6 +236,7 @@ def slam(
     ] = "radar,landmarks,gyro,odometer,gnss",
     mode: GraphMode = GraphMode.ONLINE,
     rerun: RerunOption = None,
+    rerun_every: RerunEveryOption = 1,
     force: Annotated[bool, typer.Option(help="replace an existing output")] = False,
 ) -> None:
     """SLAM: radar odometry, trees, gyro, odometer and GNSS in a GTSAM factor graph."""
@@ -233,7 +249,7 @@ def slam(
     check_output(out, force)
     open_dataset(path)
     with (
-        rerun_sink(rerun, f"slam {path.name}") as sink,
+        rerun_sink(rerun, f"slam {path.name}", rerun_every) as sink,
         progress_bar("slam", unit="scans") as update,
     ):
         outcome = run_slam(path, out, cfg, update, force, sink)
@@ -280,13 +296,14 @@ def dropout(
     ] = None,
     resume: Annotated[bool, typer.Option(help="skip the units already finished in --out")] = False,
     force: Annotated[bool, typer.Option(help="discard an earlier sweep in --out")] = False,
+    rerun: Annotated[str | None, typer.Option(help=DROPOUT_RERUN_HELP)] = None,
 ) -> None:
     """Fault-scenario sweep: simulate each scenario and seed once, run every estimator on it,
     report errors, fault-detection latency and time per mode (report.md, report.json, figures)."""
     from radarslam.dropout import plan_sweep, run_sweep
 
     plan = plan_sweep(
-        scenario, out, faults, seeds, duration, estimators, workers, executor, resume, force
+        scenario, out, faults, seeds, duration, estimators, workers, executor, resume, force, rerun
     )
     with progress_bar(f"dropout {scenario.value}", unit="runs") as update:
         result = run_sweep(plan, update)
@@ -295,6 +312,8 @@ def dropout(
     if result.failed:
         typer.echo(f"{result.failed} estimator runs failed (see {out / 'report.md'})")
     typer.echo(f"wrote {result.report} and {out / 'report.md'}")
+    if plan.rerun:
+        typer.echo(f"Rerun recordings: {plan.rerun}")
 
 
 @app.command()

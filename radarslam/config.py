@@ -88,7 +88,9 @@ class LoopClosureConfig(BaseModel):
     place_every: int = Field(default=5, ge=1, description="keyframes between stored places")
     exclude_recent: int = Field(default=60, ge=1, description="keyframes too recent for a loop")
     max_descriptor_distance: float = Field(default=0.25, gt=0.0)
-    min_quality: float = Field(default=12.0, ge=0.0, description="PSR of the verification")
+    # On simulated orchards true matches register at PSR 6.7-8.4 and aliased ones (the next
+    # tree, the next row) mostly below 6.2; the back-end's gate catches the rest.
+    min_quality: float = Field(default=7.0, ge=0.0, description="PSR of the verification")
 
 
 class SlamConfig(BaseModel):
@@ -102,7 +104,8 @@ class SlamConfig(BaseModel):
     odometry_kernel: RobustKernel = RobustKernel.HUBER
     gnss_kernel: RobustKernel = RobustKernel.CAUCHY
     landmark_kernel: RobustKernel = RobustKernel.CAUCHY
-    gyro_kernel: RobustKernel = RobustKernel.NONE  # huber survives a gyro bias step, see README
+    gyro_kernel: RobustKernel = RobustKernel.NONE
+    track_gyro_bias: bool = True  # follow the gyro bias (and its steps) against the radar yaw
     gnss_lever_arm: tuple[float, float] = (0.0, 0.0)  # antenna in the vehicle frame, m
     gnss_min_sigma: float = Field(default=0.3, gt=0.0, description="m: floor on a fix's sigma")
     late_buffer_s: float = Field(default=0.3, ge=0.0, description="how late a sample may arrive")

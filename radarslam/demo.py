@@ -25,13 +25,15 @@ DEMO_CONFIG = SimulationConfig(
     scenario=ScenarioName.ORCHARD, seed=0, duration=300.0, faults="gnss_outage@120-180"
 )
 
+DEMO_IMAGE_EVERY = 5  # radar images every 5th scan: a recording of about 20 MB, not 75
+
 
 def run_demo(out: Path, progress: Callable[..., None] | None = None) -> list[str]:
     """The demo owns `out` and replaces its own earlier outputs."""
     out.mkdir(parents=True, exist_ok=True)
     bag, slam_dir, rrd = out / "orchard", out / "slam", out / "demo.rrd"
     simulate(DEMO_CONFIG, bag, force=True, progress=_stage(progress, "simulate"))
-    with make_sink(rrd, recording_name="radarslam demo") as sink:
+    with make_sink(rrd, recording_name="radarslam demo", image_every=DEMO_IMAGE_EVERY) as sink:
         outcome = run_slam(bag, slam_dir, SlamConfig(), _stage(progress, "slam"), True, sink)
     runs = run_estimators(bag, ESTIMATORS)
     shutil.copy(slam_dir / "trajectory.png", out / "trajectory.png")

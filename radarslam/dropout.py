@@ -26,6 +26,11 @@ an estimator) is recorded in its result instead. `--resume` skips units whose re
 DIR layout: ``sweep.json`` (the options a resume must match), ``runs/``, ``work/`` (units in
 progress), ``figures/<scenario>.png``, ``report.md`` and ``report.json`` (see
 `radarslam.dropout_report`).
+
+``--rerun RDIR`` also writes one Rerun recording per unit, ``RDIR/<scenario>_seed<k>.rrd`` (or
+``--rerun TEMPLATE.rrd`` with ``{scenario}`` and ``{seed}`` in it), made inside the worker: the
+ground truth, the supervised output coloured by mode, every other estimator's track, health
+transitions and the fault windows as text events (`radarslam.slam_viz.SweepLogger`).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import math
 import os
 import re
 import shutil
+import string
 import time
 import traceback
 import uuid
@@ -72,6 +78,12 @@ WORK_DIR = "work"
 CUSTOM_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 DASK_PREFIX = "dask://"
 DASK_CONNECT_TIMEOUT = "10s"
+RERUN_FILE = "{scenario}_seed{seed}.rrd"  # per unit, in the --rerun folder
+RERUN_FIELDS = {"scenario", "seed"}
+RERUN_HELP = (
+    "write one Rerun recording per run: a folder (DIR/<scenario>_seed<k>.rrd) or a FILE.rrd "
+    "template naming {scenario} and {seed}"
+)
 
 
 class EstimatorRunLike(Protocol):
@@ -82,6 +94,7 @@ class EstimatorRunLike(Protocol):
     error: Any  # [n] m
     modes: list[str]
     events: list[tuple[float, str, str, str, str]]
+    nees_in_bounds: float | None  # the EKF's consistency (None for the other estimators)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -323,6 +336,27 @@ def parse_executor(text: str | None) -> str | None:
     return f"tcp://{host}:{port}"
 
 
+def parse_rerun(text: str | None) -> str | None:
+    """The `--rerun` option as an absolute file template with {scenario} and {seed} (workers may
+    run in another folder), or None."""
+    if not text:
+        return None
+    if text in ("spawn", "serve"):
+        raise ConfigError(f"--rerun {text}: a sweep writes one file per run (give a folder)")
+    path = Path(text).expanduser().absolute()
+    template = str(path) if text.endswith(".rrd") else str(path / RERUN_FILE)
+    try:
+        fields = {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
+    except ValueError as exc:
+        raise ConfigError(f"--rerun: bad template '{text}': {exc}") from None
+    if fields != RERUN_FIELDS:
+        raise ConfigError(
+            f"--rerun: '{text}' must name each run: give a folder, or a FILE.rrd template with "
+            "{scenario} and {seed} and no other field"
+        )
+    return template
+
+
 # ---------------------------------------------------------------------------------------------
 # The plan
 
@@ -347,6 +381,7 @@ class UnitJob:
     duration: float
     estimators: tuple[str, ...]
     out: Path
+    rerun: str | None = None  # recording file template (see `parse_rerun`)
 
 
 @dataclass(frozen=True)
@@ -362,13 +397,14 @@ class SweepPlan:
     resume: bool = False
     force: bool = False
     retries: int = RETRIES
+    rerun: str | None = None
 
     @property
     def units(self) -> list[Unit]:
         return [Unit(s.name, s.spec, k) for s in self.scenarios for k in range(self.seeds)]
 
     def job(self, unit: Unit) -> UnitJob:
-        return UnitJob(unit, self.scene, self.duration, self.estimators, self.out)
+        return UnitJob(unit, self.scene, self.duration, self.estimators, self.out, self.rerun)
 
     def fixed(self) -> dict[str, Any]:
         """The options every unit of one sweep folder shares."""
@@ -390,6 +426,7 @@ def plan_sweep(
     executor: str | None = None,
     resume: bool = False,
     force: bool = False,
+    rerun: str | None = None,
 ) -> SweepPlan:
     """Check every option before any work starts."""
     if not duration > 0 or not math.isfinite(duration):
@@ -410,6 +447,7 @@ def plan_sweep(
         parse_executor(executor),
         resume,
         force,
+        rerun=parse_rerun(rerun),
     )
     _check_out(plan)
     return plan
@@ -472,14 +510,87 @@ def failure(exc: BaseException) -> dict[str, str]:
     return {"error": describe(exc), "traceback": traceback.format_exc(limit=-TRACEBACK_FRAMES)}
 
 
+@dataclass(frozen=True)
+class Recording:
+    """Where and under which name a unit's Rerun recording goes."""
+
+    path: Path
+    name: str  # holds the scenario and the seed
+    spec: str
+
+
+def recording_of(job: UnitJob) -> Recording | None:
+    if job.rerun is None:
+        return None
+    unit = job.unit
+    path = Path(job.rerun.format(scenario=unit.scenario, seed=unit.seed))
+    return Recording(path, f"dropout {unit.scenario} seed{unit.seed}", unit.spec)
+
+
+def estimate_recorded(
+    bag: Path, estimators: Sequence[str], recording: Recording
+) -> dict[str, EstimatorRunLike]:
+    """`estimate`, also writing the unit's Rerun recording (`radarslam.slam_viz.SweepLogger`)."""
+    from radarslam.estimators import run_estimators
+    from radarslam.slam_viz import SweepLogger
+    from viz.rerun_log import make_sink
+
+    recording.path.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{recording.name}: {recording.spec or 'no injected fault'}"
+    with make_sink(recording.path, recording_name=recording.name) as sink:
+        logger = SweepLogger(sink, title, bag_faults(bag))
+        return dict(run_estimators(bag, estimators, _SweepObserver(logger, estimators)))
+
+
+@dataclass
+class _SweepObserver:
+    """Samples the estimators' tracks into the recording as the pass goes."""
+
+    logger: Any
+    estimators: Sequence[str]
+
+    def after(self, run: Any, local: Any) -> None:
+        if self.logger.due(run.now):
+            self.logger.sample(run, _tracks(run, local, self.estimators), self._supervised)
+
+    def finished(self, run: Any, local: Any) -> None:
+        self.logger.finish(run, _tracks(run, local, self.estimators), self._supervised)
+
+    @property
+    def _supervised(self) -> bool:
+        return "supervised" in self.estimators
+
+
+def _tracks(run: Any, local: Any, estimators: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """Current positions of the estimators other than the supervised output."""
+    found: dict[str, Any] = {}
+    if run.backend.estimates:
+        found["graph"] = (run.backend.estimates[-1].x, run.backend.estimates[-1].y)
+    if local.start is not None:
+        ekf = local.ekf.pose()
+        found |= {
+            "ekf": (ekf.x, ekf.y),
+            "radar_odometry": local.radar,
+            "dead_reckoning": local.dead,
+        }
+    return {n: (float(xy[0]), float(xy[1])) for n, xy in found.items() if n in estimators}
+
+
 Failed = dict[str, str]
 
 
-def _estimate_all(bag: Path, names: Sequence[str]) -> dict[str, EstimatorRunLike | Failed]:
-    """Runs by estimator, or their failure; a failing call is repeated per estimator."""
+def _estimate_all(
+    bag: Path, names: Sequence[str], recording: Recording | None = None
+) -> dict[str, EstimatorRunLike | Failed]:
+    """Runs by estimator, or their failure; a failing call is repeated per estimator (without
+    the recording: a failed one keeps its temporary name)."""
     try:
-        runs = estimate(bag, names)
+        runs = (
+            estimate(bag, names) if recording is None else estimate_recorded(bag, names, recording)
+        )
     except Exception as exc:
+        if recording is not None:
+            return _estimate_all(bag, names)
         if len(names) == 1:
             return {names[0]: failure(exc)}
         return {n: r for name in names for n, r in _estimate_all(bag, [name]).items()}
@@ -544,7 +655,7 @@ def run_unit(job: UnitJob) -> dict[str, Any]:
         simulate_bag(cfg, work / "bag")
         record["faults"] = bag_faults(work / "bag")
         record["simulate_s"] = time.perf_counter() - start
-        runs = _estimate_all(work / "bag", job.estimators)
+        runs = _estimate_all(work / "bag", job.estimators, recording_of(job))
         record["estimate_s"] = time.perf_counter() - start - record["simulate_s"]
         record["results"] = {name: _result(run, record["faults"]) for name, run in runs.items()}
     except Exception as exc:

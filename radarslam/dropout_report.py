@@ -3,19 +3,23 @@
 report.json::
 
     {"runs": [{"scenario", "seed", "estimator", "ate_rmse", "max_err", "final_err",
-               "detect_latency_s", "mode_time_s", "error"}, ...],   # scenarios x seeds x estimators
+               "detect_latency_s", "mode_time_s", "nees_in_bounds", "error"}, ...],
+                                                    # scenarios x seeds x estimators
      "summary": {"scene", "duration", "seeds", "estimators", "scenarios": {name: spec},
                  "table": [{"scenario", "estimator", "runs", "failed",
                             "ate_rmse": {"mean", "std"}, "max_err": {...}, "final_err": {...},
                             "detect_latency_s": {"mean", "std", "detected"},
-                            "mode_time_s": {mode: mean seconds}}, ...],
+                            "mode_time_s": {mode: mean seconds},
+                            "nees_in_bounds": {"mean", "std"}}, ...],
                  "figures": {scenario: "figures/<scenario>.png"}}}
 
 Errors are position errors in metres against the ground truth: ate_rmse is their RMS, max_err
 the largest, final_err the last. detect_latency_s is the time from the scenario's fault onset (its
 earliest window start) to the first health transition out of OK, after the onset, of a sensor that
 one of the faults starting then affects (None without such an event, or without a fault).
-mode_time_s adds, per output mode, the time until the next output pose. A std is None with fewer
+mode_time_s adds, per output mode, the time until the next output pose. nees_in_bounds (the
+`ekf` estimator only) is the share of its poses whose NEES lies in the two-sided 95 % chi-square
+interval with 3 dof. A std is None with fewer
 than two runs; a failed run has None metrics and its exception text in "error".
 """
 
@@ -44,6 +48,7 @@ RUN_KEYS = (
     "final_err",
     "detect_latency_s",
     "mode_time_s",
+    "nees_in_bounds",
     "error",
 )
 ERROR_KEYS = ("ate_rmse", "max_err", "final_err")
@@ -133,6 +138,7 @@ def estimator_result(run: EstimatorRunLike, faults: Sequence[dict[str, Any]]) ->
         "final_err": float(ef[-1]),
         "detect_latency_s": detect_latency(run.events, faults),
         "mode_time_s": mode_times(t, run.modes),
+        "nees_in_bounds": run.nees_in_bounds,
         "error": None,
         "series": {
             "t": np.round(tf[::step], 3).tolist(),
@@ -164,6 +170,7 @@ def unit_rows(
         row: dict[str, Any] = {"scenario": unit[0], "seed": unit[1], "estimator": name}
         for key in (*ERROR_KEYS, "detect_latency_s", "mode_time_s"):
             row[key] = None if error else result[key]
+        row["nees_in_bounds"] = None if error else result.get("nees_in_bounds")
         row["error"] = error
         rows.append(row)
     return rows
@@ -179,6 +186,7 @@ def mean_std(values: Sequence[float]) -> dict[str, float | None]:
 def summary_row(scenario: str, estimator: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in rows if r["error"] is None]
     latencies = [r["detect_latency_s"] for r in ok if r["detect_latency_s"] is not None]
+    nees = [r["nees_in_bounds"] for r in ok if r.get("nees_in_bounds") is not None]
     modes: dict[str, float] = {}
     for r in ok:
         for mode, seconds in r["mode_time_s"].items():
@@ -191,6 +199,7 @@ def summary_row(scenario: str, estimator: str, rows: list[dict[str, Any]]) -> di
         **{key: mean_std([r[key] for r in ok]) for key in ERROR_KEYS},
         "detect_latency_s": {**mean_std(latencies), "detected": len(latencies)},
         "mode_time_s": modes,
+        "nees_in_bounds": mean_std(nees),
     }
 
 
@@ -233,20 +242,24 @@ def format_markdown(summary: dict, rows: list[dict[str, Any]]) -> str:
         "",
         "Errors are position errors against the ground truth, in metres, mean ± std over seeds. "
         "Detection latency: fault onset to the first health event of the affected sensor "
-        "(runs that detected it / runs). Time per mode: mean seconds per run.",
+        "(runs that detected it / runs). Time per mode: mean seconds per run. NEES: share of the "
+        "EKF's poses inside the 95 % chi-square interval (a consistent filter has about 95 %).",
         "",
         "| scenario | estimator | ATE RMSE (m) | max error (m) | final error (m) "
-        "| detection latency (s) | time per mode (s) | runs |",
-        "|---|---|---|---|---|---|---|---|",
+        "| detection latency (s) | time per mode (s) | NEES in bounds | runs |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary["table"]:
         lat = r["detect_latency_s"]
         latency = f"{_pm(lat)} ({lat['detected']}/{r['runs']})" if lat["detected"] else "-"
         modes = ", ".join(f"{m} {s:.0f}" for m, s in sorted(r["mode_time_s"].items())) or "-"
         failed = f" ({r['failed']} failed)" if r["failed"] else ""
+        nees = r.get("nees_in_bounds") or {"mean": None}
+        consistency = "-" if nees["mean"] is None else f"{100 * nees['mean']:.0f} %"
         lines.append(
             f"| {r['scenario']} | {r['estimator']} | {_pm(r['ate_rmse'])} | {_pm(r['max_err'])} "
-            f"| {_pm(r['final_err'])} | {latency} | {modes} | {r['runs']}{failed} |"
+            f"| {_pm(r['final_err'])} | {latency} | {modes} | {consistency} "
+            f"| {r['runs']}{failed} |"
         )
     lines += ["", "## Scenarios", ""]
     lines += [

@@ -10,6 +10,9 @@
 Every estimator is sampled at the supervised output times. Estimators that live in a local frame
 (EKF, radar odometry, dead reckoning, and the graph when GNSS never anchored it) start from the
 true first pose, so that their errors are in the truth frame too.
+
+The EKF's consistency is the share of its recorded poses whose NEES against the truth lies inside
+the two-sided 95 % chi-square interval (3 dof): a consistent filter has about 95 %.
 """
 
 from __future__ import annotations
@@ -18,11 +21,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+from scipy.stats import chi2
 
 from backend.slam import compose
-from fusion.ekf import FallbackEkf
+from fusion.ekf import FallbackEkf, pose_nees
 from radarslam.config import SlamConfig
 from radarslam.datasets import open_dataset
 from radarslam.slam import SlamRun
@@ -34,11 +39,13 @@ from radarslam.types import (
     GyroSample,
     OdometerSample,
     PolarScan,
+    PoseEstimate,
 )
 
 ESTIMATORS = ("supervised", "graph", "ekf", "radar_odometry", "dead_reckoning")
 EKF_START_SIGMAS = (1.0, 1.0, 0.05)  # m, m, rad around the true first pose
 RECORD_PERIOD = 0.05  # s between recorded poses of the side estimators
+NEES_BOUNDS = tuple(float(b) for b in chi2.ppf([0.025, 0.975], 3))  # 95 %, (x, y, yaw)
 
 
 @dataclass
@@ -48,6 +55,7 @@ class EstimatorRun:
     error: np.ndarray  # [n] position error vs ground truth (m), in the truth frame
     modes: list[str]  # [n] GRAPH / EKF / DEAD_RECKONING per output pose ("" if n/a)
     events: list[tuple[float, str, str, str, str]]  # health transitions
+    nees_in_bounds: float | None = None  # EKF only: share of poses with a consistent NEES
 
 
 @dataclass
@@ -63,6 +71,7 @@ class LocalTracks:
     radar: np.ndarray = field(default_factory=lambda: np.zeros(3))
     radar_step: np.ndarray = field(default_factory=lambda: np.zeros(3))
     samples: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
+    ekf_poses: list[PoseEstimate] = field(default_factory=list)
     last_record: float | None = None
 
     def begin(self, truth: GroundTruthPose) -> None:
@@ -118,6 +127,7 @@ class LocalTracks:
             return
         self.last_record = now
         ekf = self.ekf.pose()
+        self.ekf_poses.append(ekf)
         for name, (x, y) in (
             ("ekf", (ekf.x, ekf.y)),
             ("radar_odometry", self.radar[:2]),
@@ -133,7 +143,17 @@ class LocalTracks:
         )
 
 
-def run_estimators(bag: Path, estimators: Sequence[str]) -> dict[str, EstimatorRun]:
+class PassObserver(Protocol):
+    """Looks on during `run_estimators`' pass, e.g. to write a Rerun recording."""
+
+    def after(self, run: SlamRun, local: LocalTracks) -> None: ...
+
+    def finished(self, run: SlamRun, local: LocalTracks) -> None: ...
+
+
+def run_estimators(
+    bag: Path, estimators: Sequence[str], observer: PassObserver | None = None
+) -> dict[str, EstimatorRun]:
     """One pass over `bag` for every estimator asked for (see the module docstring)."""
     reader = open_dataset(bag)
     run = SlamRun(SlamConfig(), reader.summary())
@@ -144,7 +164,11 @@ def run_estimators(bag: Path, estimators: Sequence[str]) -> dict[str, EstimatorR
         run.push(record)
         _feed_local(run, local, record)
         local.record(run.now)
+        if observer is not None:
+            observer.after(run, local)
     run.finish()
+    if observer is not None:
+        observer.finished(run, local)
     return _errors(run, local, estimators)
 
 
@@ -181,7 +205,20 @@ def _errors(run: SlamRun, local: LocalTracks, estimators: Sequence[str]) -> dict
         result[name] = EstimatorRun(
             name, t, err, modes if name == "supervised" else [""] * len(t), events
         )
+    if "ekf" in result:
+        result["ekf"].nees_in_bounds = nees_in_bounds(local.ekf_poses, gt)
     return result
+
+
+def nees_in_bounds(poses: Sequence[PoseEstimate], gt: Trajectory2D) -> float | None:
+    """Share of `poses` (within the truth's span) whose NEES is inside NEES_BOUNDS."""
+    inside = [p for p in poses if gt.t[0] <= p.t <= gt.t[-1]]
+    if not inside:
+        return None
+    truth = interpolate(gt, np.array([p.t for p in inside]))
+    rows = zip(inside, truth.x, truth.y, truth.yaw, strict=True)
+    nees = np.array([pose_nees(p, (x, y, yaw)) for p, x, y, yaw in rows])
+    return float(np.mean((nees >= NEES_BOUNDS[0]) & (nees <= NEES_BOUNDS[1])))
 
 
 def _held(run: SlamRun, t: np.ndarray) -> np.ndarray:

@@ -18,7 +18,8 @@ from frontend.landmarks import (
     phaser_landmarks,
 )
 from frontend.peaks import PeakParams
-from frontend.phaser import LeverArm, fuse_sweeps
+from frontend.phaser import FusedScan, LeverArm, fuse_sweeps, xy_map
+from frontend.ppi import CartesianGrid, PpiCache
 from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
 from radarslam.landmark_eval import DetectionScore, ScoreAccumulator, visible_landmarks
@@ -32,9 +33,10 @@ from radarslam.types import (
     PhaserSweep,
     PolarScan,
     PoseEstimate,
+    PowerEncoding,
     SceneTruth,
 )
-from viz.rerun_log import NullSink, Sink
+from viz.rerun_log import POLAR_DYNAMIC_RANGE_DB, NullSink, Sink, to_u8
 
 # Azimuth beam widths of the supported panoramic radars, told apart by their rays per turn.
 K2PI_BEAMWIDTH = math.radians(3.0)
@@ -62,6 +64,13 @@ PHASER_PARAMS = LandmarkParams(
     bearing_sigma_beams=0.05,
     max_blob_sizes=1.6,
 )
+
+# Logged views (display only): a PPI around the landmark window; the phaser stop's XY map.
+PPI_PIXELS = 400  # across, both ways
+PPI_MARGIN = 1.2  # PPI half-width, in landmark max ranges
+# m, robot frame (x_min, x_max, y_min, y_max): the phaser's 6 m landmark range plus the lever arm
+PHASER_MAP_EXTENT = (-6.5, 6.5, -6.5, 6.5)
+PHASER_MAP_RESOLUTION = 0.05  # m per pixel
 
 
 def landmark_params_for(scan: PolarScan) -> LandmarkParams:
@@ -105,6 +114,8 @@ class LandmarkExtractor:
         self.sweeps: list[PhaserSweep] = []
         self.last_t = -math.inf
         self.count = 0
+        self.last: LandmarkObservations | None = None  # the latest scan's or stop's trees
+        self.last_fused: FusedScan | None = None  # the latest phased-array stop, for display
 
     def push(
         self, record: object, velocity: tuple[float, float, float] | None = None
@@ -116,7 +127,8 @@ class LandmarkExtractor:
             self._check_order(record.t)
             self.params = self.params or landmark_params_for(record)
             moving = velocity if velocity is not None else self.velocity.velocity
-            return extract_landmarks(record, self.params, moving)
+            self.last = extract_landmarks(record, self.params, moving)
+            return self.last
         if isinstance(record, PhaserSweep):
             done = None
             if self.sweeps and record.robot_pose_id != self.sweeps[-1].robot_pose_id:
@@ -129,17 +141,78 @@ class LandmarkExtractor:
         """Observations of the phased-array stop still being collected, if any."""
         if not self.sweeps:
             return None
-        fused = fuse_sweeps(self.sweeps)
+        fused = self.last_fused = fuse_sweeps(self.sweeps)
         self.sweeps = []
         self._check_order(fused.t)
         self.params = PHASER_PARAMS
-        return phaser_landmarks(fused, PHASER_PARAMS, PHASER_LEVER_ARM)
+        self.last = phaser_landmarks(fused, PHASER_PARAMS, PHASER_LEVER_ARM)
+        return self.last
 
     def _check_order(self, t: float) -> None:
         self.count += 1
         if t <= self.last_t:
             raise DatasetError(f"scan {self.count} at t={t:.6f} s is not after the previous one")
         self.last_t = t
+
+
+class PpiView:
+    """Cartesian PPI images of panoramic scans, PPI_MARGIN times the landmark range across, for
+    display: uint8, the top POLAR_DYNAMIC_RANGE_DB dB, not de-skewed (the trees are).
+
+    Only the range bins it shows are converted. Rays are snapped to a uniform azimuth grid of the
+    first scan's ray count (within half a ray step; a slot no ray fell in stays dark), so a real
+    sensor's azimuth jitter never rebuilds the cached geometry: each image is one sparse product.
+    """
+
+    def __init__(self, max_range: float, pixels: int = PPI_PIXELS):
+        self.extent = PPI_MARGIN * max_range  # m from the centre to an edge
+        self.cache = PpiCache(CartesianGrid(2.0 * self.extent / pixels, pixels))
+        self.n_rays = 0
+
+    def image(self, scan: PolarScan) -> np.ndarray:
+        corner = math.sqrt(2.0) * self.extent
+        n = int(np.clip((corner - scan.range_offset) / scan.range_resolution + 2, 2, scan.n_bins))
+        db = _db_bins(scan, n)
+        peak = float(np.max(db))
+        self.n_rays = self.n_rays or len(scan.azimuths)
+        slots = np.round(scan.azimuths * (self.n_rays / math.tau)).astype(int) % self.n_rays
+        polar = np.full((self.n_rays, n), peak - POLAR_DYNAMIC_RANGE_DB, np.float32)
+        polar[slots] = db
+        grid = np.arange(self.n_rays) * (math.tau / self.n_rays)
+        image = self.cache.get(grid, n, scan.range_resolution, scan.range_offset)(polar)
+        return to_u8(image, peak - POLAR_DYNAMIC_RANGE_DB, peak)
+
+
+def _db_bins(scan: PolarScan, n: int) -> np.ndarray:
+    """dB power of the first n range bins."""
+    assert scan.power is not None
+    power = scan.power[:, :n]
+    if scan.encoding is PowerEncoding.DB_U8:
+        lo, hi = scan.db_range
+        return lo + power.astype(np.float32) * np.float32((hi - lo) / 255.0)
+    return (10.0 * np.log10(np.maximum(power, 1e-12))).astype(np.float32)
+
+
+class LandmarkViews:
+    """The radar images behind the trees, when the sink wants them: a panoramic scan's PPI, or a
+    phased-array stop's fused XY map, with the scan's trees drawn on top."""
+
+    def __init__(self, sink: Sink):
+        self.sink = sink
+        self._ppi: PpiView | None = None
+
+    def ppi(self, k: int, scan: PolarScan, obs: LandmarkObservations) -> None:
+        if scan.power is None or not self.sink.wants_images(k):
+            return
+        if self._ppi is None:
+            self._ppi = PpiView(landmark_params_for(scan).peaks.max_range)
+        self.sink.log_ppi(self._ppi.image(scan), self._ppi.extent, obs.xy())
+
+    def phaser(self, k: int, fused: FusedScan, obs: LandmarkObservations) -> None:
+        if not self.sink.wants_images(k):
+            return
+        grid = xy_map(fused, PHASER_LEVER_ARM, PHASER_MAP_RESOLUTION, PHASER_MAP_EXTENT)
+        self.sink.log_phaser_map(grid.image, PHASER_MAP_EXTENT, obs.xy())
 
 
 @dataclass
@@ -169,6 +242,7 @@ def extract_all(
     `sink` (viz.rerun_log) gets each scan and its trees, in the robot frame.
     """
     sink = sink or NullSink()
+    views = LandmarkViews(sink)
     extractor = LandmarkExtractor()
     result = LandmarkResult()
     gt: list[GroundTruthPose] = []
@@ -180,11 +254,13 @@ def extract_all(
             result.truth = record
         obs = extractor.push(record)
         _append(result, obs)
-        _log(sink, result, record, obs)
+        _log(views, result, record if isinstance(record, PolarScan) else extractor, obs)
         if progress and isinstance(record, PolarScan | PhaserSweep):
             radar += 1
             progress(radar, total)
-    _append(result, extractor.flush())
+    last = extractor.flush()
+    _append(result, last)
+    _log(views, result, extractor, last)
     result.params = extractor.params
     if gt:
         g = np.array([[r.t, r.x, r.y, r.yaw] for r in gt])
@@ -193,14 +269,24 @@ def extract_all(
 
 
 def _log(
-    sink: Sink, result: LandmarkResult, record: object, obs: LandmarkObservations | None
+    views: LandmarkViews,
+    result: LandmarkResult,
+    source: PolarScan | LandmarkExtractor,
+    obs: LandmarkObservations | None,
 ) -> None:
+    """A scan's trees in the robot frame and its images; `source` is the panoramic scan, or the
+    extractor holding the phased-array stop just fused."""
     if obs is None:
         return
-    sink.set_time(scan=result.scans - 1, sensor_time=obs.t)
-    if isinstance(record, PolarScan):
-        sink.log_polar_scan(record)
+    k, sink = result.scans - 1, views.sink
+    sink.set_time(scan=k, sensor_time=obs.t)
     sink.log_observations(PoseEstimate(obs.t, 0.0, 0.0, 0.0, np.full((3, 3), np.nan)), obs)
+    if isinstance(source, PolarScan):
+        if sink.wants_images(k):
+            sink.log_polar_scan(source)
+        views.ppi(k, source, obs)
+    elif source.last_fused is not None:
+        views.phaser(k, source.last_fused, obs)
 
 
 def _append(result: LandmarkResult, obs: LandmarkObservations | None) -> None:

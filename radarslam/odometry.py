@@ -9,7 +9,8 @@ import numpy as np
 
 from frontend.odometry import ROTATION_MAP_PIXELS, OdometryParams, RadarOdometry
 from frontend.postprocess import Mode, OnlinePostprocessor, postprocess
-from frontend.rotation import RotationMethod
+from frontend.rotation import RotationMethod, correlation_curve
+from frontend.translation import centred_surface
 from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
 from radarslam.simulation import Progress
@@ -19,6 +20,7 @@ from viz.rerun_log import NullSink, Sink
 
 MAX_MAP_PIXELS = 1001
 DEFAULT_MAX_RANGE = 100.0
+CORRELATION_HALF = 64  # cells each side of zero shift logged of the translation surface (129^2)
 
 
 @dataclass
@@ -89,6 +91,7 @@ def run_odometry(
             step = compose(np.array([[rel.dx, rel.dy, rel.dyaw]]), np.zeros(2), tuple(pose))
             pose = np.array([step.x[-1], step.y[-1], step.yaw[-1]])
         _log_scan(sink, k - 1, scan, pose)
+        log_pair(sink, k - 1, odo, rel)
         if progress:
             progress(k, total)
     if not pairs:
@@ -101,9 +104,26 @@ def run_odometry(
 
 def _log_scan(sink: Sink, k: int, scan: PolarScan, pose: np.ndarray) -> None:
     sink.set_time(scan=k, sensor_time=scan.t)
-    sink.log_polar_scan(scan)
+    if scan.power is not None and sink.wants_images(k):  # beat scans have no image to show
+        sink.log_polar_scan(scan)
     cov = np.full((3, 3), np.nan)
     sink.log_pose(PoseEstimate(scan.t, float(pose[0]), float(pose[1]), float(pose[2]), cov), "")
+
+
+def log_pair(sink: Sink, k: int, odo: RadarOdometry, rel: RelativePose | None) -> None:
+    """Why scan k's pair passed or failed: the PSRs and (as images) the correlations behind it,
+    the translation surface cropped to CORRELATION_HALF cells around zero shift."""
+    found = odo.diagnostics(rel) if rel is not None else None
+    if found is None:
+        return
+    rotation, translation = found.rotation, found.translation
+    sink.log_pair_quality(rotation.psr, translation.psr)
+    if rotation.correlation is None or translation.surface is None or not sink.wants_images(k):
+        return
+    angles, curve = correlation_curve(rotation.correlation)
+    surface = centred_surface(translation.surface, CORRELATION_HALF)
+    peak = (translation.dx / found.cell_size, translation.dy / found.cell_size)
+    sink.log_correlation(curve, surface, angles, peak)
 
 
 def filtered_motion(pairs: list[RelativePose], mode: Mode) -> np.ndarray:

@@ -21,11 +21,13 @@ from backend.slam import BackendParams, RadarSlam
 from frontend.odometry import RadarOdometry
 from frontend.postprocess import OnlinePostprocessor
 from frontend.rotation import RotationMethod
+from fusion.health import Check, Stream
 from radarslam.config import Sensor, SlamConfig
 from radarslam.datasets import open_dataset
 from radarslam.datasets.base import DatasetSummary
 from radarslam.errors import DatasetError
 from radarslam.landmarks import LandmarkExtractor
+from radarslam.loops import LoopDetector
 from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
 from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
@@ -50,6 +52,9 @@ from viz.rerun_log import NullSink, Sink
 
 FILLED_PAIR_INFLATION = 10.0  # covariance of a pair the post-processing filled in
 MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
+# m around the latest estimate where loop candidates may lie: the scans the post-processing
+# holds back (about 15 m of driving) plus the few metres a place match spans.
+LOOP_SEARCH_RADIUS = 25.0
 # Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
 STREAM_KINDS = {
     Sensor.RADAR: ("PolarScan",),
@@ -98,6 +103,7 @@ def backend_params(cfg: SlamConfig) -> BackendParams:
         gnss_kernel=Kernel(cfg.gnss_kernel.value),
         landmark_kernel=Kernel(cfg.landmark_kernel.value),
         gyro_kernel=Kernel(cfg.gyro_kernel.value),
+        track_gyro_bias=cfg.track_gyro_bias,
         gnss_lever_arm=cfg.gnss_lever_arm,
         late_buffer_s=cfg.late_buffer_s,
         anchor_min_spread=cfg.anchor_min_spread,
@@ -273,6 +279,8 @@ class SlamRun:
         self.trees = LandmarkExtractor()
         self.has_odometer = Sensor.ODOMETER in available_sensors(summary)
         self.odometry: RadarOdometry | None = None
+        self.loops: LoopDetector | None = None
+        self.travelled = 0.0  # m, summed over the valid radar pairs
         self.last_radar: RelativePose | None = None  # the latest valid pair
         self.last_pair: RelativePose | None = None  # the latest scan's pair, valid or not
         self.last_gnss: GnssPosition | None = None  # the latest fix in ENU
@@ -328,6 +336,7 @@ class SlamRun:
         self.scans += 1
         rel = self.last_pair = self._radar_pair(scan)
         self.last_scan_t = scan.t
+        self._close_loops(scan)
         trees = None
         if Sensor.LANDMARKS in self.sensors:
             trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
@@ -354,7 +363,31 @@ class SlamRun:
         if rel is not None and rel.valid:
             self.last_radar = rel
             self.pairs.append(rel)
+            self.travelled += math.hypot(rel.dx, rel.dy)
+            self._check_gyro_bias(rel)
         return rel
+
+    def _close_loops(self, scan: PolarScan) -> None:
+        """Place recognition on this scan, whose keyframe index is its position in the run."""
+        if not self.cfg.loop_closure.enabled or Sensor.RADAR not in self.sensors:
+            return
+        if self.loops is None:
+            assert self.odometry is not None
+            self.loops = LoopDetector(self.cfg.loop_closure, self.odometry.p)
+        loop = self.loops.push(
+            self.scans - 1,
+            scan,
+            self.travelled,
+            lambda k: self.backend.near_latest(k, LOOP_SEARCH_RADIUS),
+        )
+        if loop is not None:
+            self.backend.add_loop(loop)
+
+    def _check_gyro_bias(self, rel: RelativePose) -> None:
+        """The back-end's gyro bias check, ahead of the keyframe; a step is gyro health evidence."""
+        check = self.backend.observe_pair(rel)
+        if check is not None and self.rig is not None and Sensor.GYRO in self.sensors:
+            self.rig.health.report_check(Stream.GYRO, check.t, Check.BIAS, check.detail)
 
     def _graph(self, step: Callable[[], list[PoseEstimate]]) -> None:
         """One back-end step; a failing solve hands the pose to the EKF for the rest of the run."""
@@ -404,7 +437,7 @@ class SlamRun:
             graph_estimates=list(b.estimates),
         )  # fmt: skip
         gt = self.ground_truth()
-        outcome.ground_truth, outcome.pairs = gt, self.pairs
+        outcome.ground_truth, outcome.pairs, outcome.loops = gt, self.pairs, b.closed_loops()
         if self.truth.scene is not None:
             outcome.true_trees = self.truth.scene.landmark_xy
         if gt is not None and len(estimates) >= 2 and len(b.estimates) >= 2:
@@ -416,6 +449,8 @@ class SlamRun:
     def _counters(self) -> dict[str, int]:
         b = self.backend
         counters = counters_dict(b.counters, self.gnss.counters)
+        if self.loops is not None:
+            counters |= counters_dict(self.loops.counters)
         counters |= {"gyro_late": b.gyro.dropped, "odometer_late": b.odometer.dropped}
         counters["graph_failed"] = int(not self.graph_alive)
         return counters

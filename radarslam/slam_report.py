@@ -46,6 +46,7 @@ class SlamOutcome:
     ground_truth: Trajectory2D | None = None
     true_trees: np.ndarray | None = None
     pairs: list[RelativePose] = field(default_factory=list)  # radar odometry, valid pairs
+    loops: list[tuple[float, float, tuple[float, float, float]]] = field(default_factory=list)
 
 
 def trajectory_of(estimates: list[PoseEstimate]) -> Trajectory2D:
@@ -78,11 +79,33 @@ def slam_metrics(
         "map_rmse": None,
         "map_matched": None,
         "association_precision": None,
+        "loop_precision": loop_precision(outcome.loops, gt),
     }
     if scene is not None and len(outcome.trees.ids):
         metrics.update(_map_metrics(outcome, gt, scene))
         metrics.update(_association_metrics(associations, observations, gt, scene))
     return metrics
+
+
+LOOP_TOLERANCE = (1.0, np.deg2rad(2.0))  # m, rad: a loop factor this close to the truth is right
+
+
+def loop_precision(
+    loops: list[tuple[float, float, tuple[float, float, float]]], gt: Trajectory2D
+) -> float | None:
+    """Share of loop factors within LOOP_TOLERANCE of the true relative pose (None: no loop)."""
+    if not loops:
+        return None
+    right = 0
+    for ti, tj, delta in loops:
+        a = interpolate(gt, np.clip([ti, tj], gt.t[0], gt.t[-1]))
+        c, s = np.cos(a.yaw[0]), np.sin(a.yaw[0])
+        dx, dy = a.x[1] - a.x[0], a.y[1] - a.y[0]
+        true = (c * dx + s * dy, -s * dx + c * dy, a.yaw[1] - a.yaw[0])
+        position = np.hypot(delta[0] - true[0], delta[1] - true[1])
+        yaw = abs(np.angle(np.exp(1j * (delta[2] - true[2]))))
+        right += position <= LOOP_TOLERANCE[0] and yaw <= LOOP_TOLERANCE[1]
+    return right / len(loops)
 
 
 def _unaligned_ate(est: Trajectory2D, gt: Trajectory2D) -> float:

@@ -142,11 +142,13 @@ class RateBlock:
         self.sigmas.append(float(sample.sigma))
         if sample.t - self.start < EKF_BLOCK_S:
             return None
+        # np.mean's own sum and division, without its per-call overhead (same values).
         n = len(self.values)
+        mean_square = float(np.add.reduce(np.square(np.array(self.sigmas)))) / n
         block = (
             sample.t,
-            float(np.mean(self.values)),
-            float(np.sqrt(np.mean(np.square(self.sigmas)) / n)),
+            float(np.add.reduce(np.array(self.values))) / n,
+            math.sqrt(mean_square / n),
         )
         self.values, self.sigmas, self.start = [], [], None
         return block

@@ -5,8 +5,17 @@ never branches on it. `RerunSink` owns one `rerun.RecordingStream` (never the gl
 several named recordings (one per run, e.g. in a dropout sweep) can coexist in one process.
 
 Timelines: `scan` (sequence), `sensor_time` (duration, s) and, for real data, `wall` (timestamp).
-World entities are in the world frame (metres, REP-103); Rerun's 2D views draw +y downwards, so
-the world view is a mirror image of a y-up map. Radar images are in pixel coordinates.
+
+World entities are logged in the world frame (metres, REP-103: x east/forward, y north/left, yaw
+counter-clockwise). Rerun's 2D views always draw +y downwards (view coordinates have no effect on
+2D views, rerun issue #1387), which would show the world mirrored. So `world` carries a static
+`Transform3D(scale=WORLD_VIEW_SCALE)` (y -> -y) and the world view looks from the root `/`: the
+2D visualisers apply the transform, the map reads x right, y up, turns counter-clockwise, and the
+logged (hovered) coordinates stay the world's own.
+
+Radar images are in pixel coordinates, drawn like the `frontend.ppi` maps: forward up, left to the
+left, the sensor at the centre (the phased-array XY map and the translation correlation surface
+are turned to match).
 
 Growing histories (trajectories, GNSS fixes) are logged in pieces of at most `PIECE_POINTS`
 points: a finished piece is logged once under `{path}/{k:05d}` and the open piece is re-sent under
@@ -54,14 +63,23 @@ RADAR_PPI = "radar/ppi"
 RADAR_PPI_IMAGE = "radar/ppi/image"
 RADAR_PPI_DETECTIONS = "radar/ppi/detections"
 RADAR_PHASER = "radar/phaser"
+RADAR_PHASER_IMAGE = "radar/phaser/image"
+RADAR_PHASER_DETECTIONS = "radar/phaser/detections"
 CORRELATION_ROTATION = "radar/correlation/rotation"
 CORRELATION_TRANSLATION = "radar/correlation/translation"
+CORRELATION_TRANSLATION_IMAGE = "radar/correlation/translation/image"
+CORRELATION_TRANSLATION_PEAK = "radar/correlation/translation/peak"
+ESTIMATORS = "world/estimators"
 SERIES = "series"
+SERIES_PSR = "series/odometry/psr"
 SERIES_POSITION_ERROR = "series/errors/position"
 SERIES_YAW_ERROR = "series/errors/yaw"
 SERIES_NIS = "series/nis"
 SERIES_HEALTH = "series/health"
 SERIES_UPDATE_TIME = "series/timing/update"
+
+# The world view's flip of y (see the module docstring).
+WORLD_VIEW_SCALE = (1.0, -1.0, 1.0)
 
 # Supervisor modes and their trajectory colours (RGB).
 Colour = tuple[int, int, int]
@@ -79,6 +97,14 @@ OBSERVATION_COLOUR: Colour = (255, 220, 0)
 ASSOCIATION_COLOUR: Colour = (230, 230, 230)
 LOOP_COLOUR: Colour = (255, 0, 128)
 DETECTION_COLOUR: Colour = (255, 40, 40)
+PEAK_COLOUR: Colour = (255, 40, 40)
+# The other estimators of a dropout sweep, apart from the mode-coloured supervised output.
+TRACK_COLOURS: dict[str, Colour] = {
+    "graph": (150, 110, 255),
+    "ekf": (255, 215, 140),
+    "radar_odometry": (220, 120, 220),
+    "dead_reckoning": (150, 90, 40),
+}
 
 # Drawing sizes (world entities in metres, radar entities in pixels).
 ARROW_LENGTH_M = 2.0
@@ -103,8 +129,10 @@ class Sink(Protocol):
     """What the odometry/SLAM pipeline calls; every argument is a plain number, array or record."""
 
     def set_time(self, scan: int, sensor_time: float, wall: float | None = None) -> None: ...
+    def wants_images(self, scan: int) -> bool: ...
     def log_pose(self, pose: PoseEstimate, mode: str) -> None: ...
     def log_ground_truth(self, x: float, y: float, yaw: float) -> None: ...
+    def log_track(self, name: str, x: float, y: float) -> None: ...
     def log_gnss(self, east: float, north: float, accepted: bool) -> None: ...
     def log_tree_map(self, xy: np.ndarray, covariance: np.ndarray) -> None: ...
     def log_observations(
@@ -116,13 +144,20 @@ class Sink(Protocol):
     def log_ppi(
         self, image: np.ndarray, extent_m: float, detections_xy: np.ndarray | None = None
     ) -> None: ...
-    def log_phaser_map(self, image: np.ndarray) -> None: ...
+    def log_phaser_map(
+        self,
+        image: np.ndarray,
+        extent: tuple[float, float, float, float],
+        detections_xy: np.ndarray | None = None,
+    ) -> None: ...
     def log_correlation(
         self,
         rotation_curve: np.ndarray,
         translation_surface: np.ndarray,
         rotation_angles: np.ndarray | None = None,
+        translation_peak: tuple[float, float] | None = None,
     ) -> None: ...
+    def log_pair_quality(self, rotation_psr: float, translation_psr: float) -> None: ...
     def log_errors(self, position_error: float, yaw_error: float) -> None: ...
     def log_nis(self, sensor: str, value: float) -> None: ...
     def log_health(self, sensor: str, state_code: int) -> None: ...
@@ -143,10 +178,17 @@ class NullSink:
     def set_time(self, scan: int, sensor_time: float, wall: float | None = None) -> None:
         pass
 
+    def wants_images(self, scan: int) -> bool:
+        """Never: nobody would see them, so the caller skips the work of making them."""
+        return False
+
     def log_pose(self, pose: PoseEstimate, mode: str) -> None:
         pass
 
     def log_ground_truth(self, x: float, y: float, yaw: float) -> None:
+        pass
+
+    def log_track(self, name: str, x: float, y: float) -> None:
         pass
 
     def log_gnss(self, east: float, north: float, accepted: bool) -> None:
@@ -174,7 +216,12 @@ class NullSink:
     ) -> None:
         pass
 
-    def log_phaser_map(self, image: np.ndarray) -> None:
+    def log_phaser_map(
+        self,
+        image: np.ndarray,
+        extent: tuple[float, float, float, float],
+        detections_xy: np.ndarray | None = None,
+    ) -> None:
         pass
 
     def log_correlation(
@@ -182,7 +229,11 @@ class NullSink:
         rotation_curve: np.ndarray,
         translation_surface: np.ndarray,
         rotation_angles: np.ndarray | None = None,
+        translation_peak: tuple[float, float] | None = None,
     ) -> None:
+        pass
+
+    def log_pair_quality(self, rotation_psr: float, translation_psr: float) -> None:
         pass
 
     def log_errors(self, position_error: float, yaw_error: float) -> None:
@@ -311,6 +362,30 @@ def ppi_pixels(xy: np.ndarray, shape: tuple[int, ...], extent_m: float) -> np.nd
     return np.column_stack([u, v])
 
 
+def xy_map_view(image: np.ndarray) -> np.ndarray:
+    """A `frontend.phaser.XYMap` image (row = y ascending, column = x ascending) turned to the
+    PPI orientation: forward (+x) up, left (+y) to the left."""
+    return np.asarray(image).T[::-1, ::-1]
+
+
+def xy_map_pixels(
+    xy: np.ndarray, shape: tuple[int, ...], extent: tuple[float, float, float, float]
+) -> np.ndarray:
+    """Robot-frame points [n, 2] to (column, row) coordinates of `xy_map_view` of an XY map of
+    `extent` (x_min, x_max, y_min, y_max); `shape` is the turned image's."""
+    x_min, x_max, y_min, y_max = extent
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    u = (y_max - xy[:, 1]) * shape[1] / (y_max - y_min)
+    v = (x_max - xy[:, 0]) * shape[0] / (x_max - x_min)
+    return np.column_stack([u, v])
+
+
+def surface_pixels(shift: tuple[float, float], shape: tuple[int, ...]) -> np.ndarray:
+    """A shift (dx, dy) in cells to (column, row) coordinates of a centred correlation surface
+    (`frontend.translation.centred_surface`: zero at the centre pixel, +dx up, +dy left)."""
+    return np.array([[shape[1] / 2.0 - shift[1], shape[0] / 2.0 - shift[0]]])
+
+
 def entity_name(name: str) -> str:
     """A sensor name made safe as one entity-path part."""
     return re.sub(r"[^A-Za-z0-9_-]", "_", str(name)) or "_"
@@ -348,26 +423,29 @@ class _Piecewise:
 
 
 def default_blueprint() -> rrb.Blueprint:
-    """World view large on the left, radar views beside it, time series and events below."""
+    """World view large on the left; beside it the radar images (PPI with trees, polar scan,
+    phaser map) above the last pair's correlations; time series and events below."""
     import rerun.blueprint as rrb
 
-    radar = rrb.Vertical(
-        rrb.Spatial2DView(origin=RADAR_PPI, name="PPI"),
-        rrb.Tabs(
-            rrb.Spatial2DView(origin=RADAR_POLAR, name="polar scan"),
-            rrb.Spatial2DView(origin=RADAR_PHASER, name="phaser map"),
-            rrb.Spatial2DView(origin=CORRELATION_TRANSLATION, name="translation correlation"),
-            rrb.BarChartView(origin=CORRELATION_ROTATION, name="rotation correlation"),
-        ),
+    images = rrb.Tabs(
+        rrb.Spatial2DView(origin=RADAR_PPI, name="PPI + trees"),
+        rrb.Spatial2DView(origin=RADAR_POLAR, name="polar scan"),
+        rrb.Spatial2DView(origin=RADAR_PHASER, name="phaser map + trees"),
     )
-    top = rrb.Horizontal(
-        rrb.Spatial2DView(origin=WORLD, name="world"), radar, column_shares=[2.0, 1.0]
+    correlations = rrb.Horizontal(
+        rrb.BarChartView(origin=CORRELATION_ROTATION, name="rotation correlation [deg]"),
+        rrb.Spatial2DView(origin=CORRELATION_TRANSLATION, name="translation correlation"),
     )
+    radar = rrb.Vertical(images, correlations, row_shares=[2.0, 1.0])
+    # Seen from the root, so the y flip logged at `world` applies (see the module docstring).
+    world = rrb.Spatial2DView(origin="/", contents=f"/{WORLD}/**", name="world (y up)")
+    top = rrb.Horizontal(world, radar, column_shares=[2.0, 1.0])
     series = rrb.Horizontal(
         rrb.TimeSeriesView(origin=SERIES_POSITION_ERROR, name="position error [m]"),
-        rrb.TimeSeriesView(origin=SERIES_YAW_ERROR, name="yaw error [rad]"),
+        rrb.TimeSeriesView(origin=SERIES_YAW_ERROR, name="yaw error [deg]"),
         rrb.TimeSeriesView(origin=SERIES_NIS, name="NIS"),
         rrb.TimeSeriesView(origin=SERIES_HEALTH, name="sensor health"),
+        rrb.TimeSeriesView(origin=SERIES_PSR, name="pair PSR"),
         rrb.TimeSeriesView(origin=SERIES_UPDATE_TIME, name="update time [s]"),
         rrb.TextLogView(origin=EVENTS, name="events"),
     )
@@ -380,12 +458,16 @@ class RerunSink:
     """Logs to its own `rerun.RecordingStream`; attach an output with `save`, `spawn` or `serve`
     (or use `make_sink`). Call `close()` (or use it as a context manager) to finish the output."""
 
-    def __init__(self, app_id: str, recording_name: str) -> None:
+    def __init__(self, app_id: str, recording_name: str, image_every: int = 1) -> None:
         import rerun as rr
 
+        if image_every < 1:
+            raise ValueError(f"image_every must be at least 1, got {image_every}")
         self._rr = rr
         self.recording = rr.RecordingStream(app_id)
         self.recording.send_recording_name(recording_name)
+        self._log(WORLD, rr.Transform3D(scale=WORLD_VIEW_SCALE), static=True)
+        self.image_every = image_every
         self.url: str | None = None
         self._partial: Path | None = None
         self._final: Path | None = None
@@ -397,6 +479,7 @@ class RerunSink:
             False: _Piecewise(GNSS_REJECTED, continuous=False),
         }
         self._loops: list[np.ndarray] = []
+        self._tracks: dict[str, _Piecewise] = {}
 
     # -- outputs ------------------------------------------------------------------------------
 
@@ -451,6 +534,11 @@ class RerunSink:
         if wall is not None:
             self.recording.set_time(TIMELINE_WALL, timestamp=float(wall))
 
+    def wants_images(self, scan: int) -> bool:
+        """Whether radar images (scan, PPI, phaser map, correlations) are logged for `scan`:
+        every `image_every`-th scan, so a caller can skip making the others."""
+        return int(scan) % self.image_every == 0
+
     # -- world --------------------------------------------------------------------------------
 
     def log_pose(self, pose: PoseEstimate, mode: str) -> None:
@@ -478,6 +566,16 @@ class RerunSink:
         for path, xy, _ in self._ground_truth.add(x, y):
             strip = rr.LineStrips2D([xy], colors=[GROUND_TRUTH_COLOUR], radii=LINE_RADIUS_M)
             self._log(path, strip)
+
+    def log_track(self, name: str, x: float, y: float) -> None:
+        """One more point of another estimator's trajectory, under `world/estimators/<name>`."""
+        track = self._tracks.setdefault(
+            name, _Piecewise(f"{ESTIMATORS}/{entity_name(name)}", continuous=True)
+        )
+        colour = TRACK_COLOURS.get(name)
+        for path, xy, _ in track.add(x, y):
+            colours = None if colour is None else [colour]
+            self._log(path, self._rr.LineStrips2D([xy], colors=colours, radii=LINE_RADIUS_M))
 
     def log_gnss(self, east: float, north: float, accepted: bool) -> None:
         """A GNSS fix (local ENU, m); accepted and gated-out fixes in separate colours."""
@@ -542,30 +640,56 @@ class RerunSink:
         points = rr.Points2D(pixels, colors=[DETECTION_COLOUR], radii=DETECTION_RADIUS_PX)
         self._log(RADAR_PPI_DETECTIONS, points)
 
-    def log_phaser_map(self, image: np.ndarray) -> None:
-        """A phased-array XY map (frontend.phaser.xy_map image), min-max scaled to uint8."""
-        self._log(RADAR_PHASER, self._rr.Image(to_u8(np.asarray(image))))
+    def log_phaser_map(
+        self,
+        image: np.ndarray,
+        extent: tuple[float, float, float, float],
+        detections_xy: np.ndarray | None = None,
+    ) -> None:
+        """A phased-array XY map (`frontend.phaser.XYMap.image` over `extent` = x_min, x_max,
+        y_min, y_max, robot frame), min-max scaled and turned forward-up like the PPI, with
+        detections [n, 2] (robot frame, m) drawn on top in its pixel coordinates."""
+        rr = self._rr
+        view = xy_map_view(image)
+        self._log(RADAR_PHASER_IMAGE, rr.Image(to_u8(np.ascontiguousarray(view))))
+        xy = np.empty((0, 2)) if detections_xy is None else np.asarray(detections_xy)
+        pixels = xy_map_pixels(xy, view.shape, extent)
+        points = rr.Points2D(pixels, colors=[DETECTION_COLOUR], radii=DETECTION_RADIUS_PX)
+        self._log(RADAR_PHASER_DETECTIONS, points)
 
     def log_correlation(
         self,
         rotation_curve: np.ndarray,
         translation_surface: np.ndarray,
         rotation_angles: np.ndarray | None = None,
+        translation_peak: tuple[float, float] | None = None,
     ) -> None:
-        """Rotation correlation curve as a bar chart (abscissa: `rotation_angles`, rad, if given)
-        and the translation correlation surface as an image, both as computed."""
+        """The rotation correlation as a bar chart over `rotation_angles` (degrees, if given),
+        the translation correlation surface as an image (a centred one, see `surface_pixels`)
+        and, if given, the estimated shift (dx, dy in surface cells) as a point on it."""
         rr = self._rr
         curve = np.asarray(rotation_curve, dtype=float).ravel()
         abscissa = None if rotation_angles is None else np.asarray(rotation_angles, dtype=float)
         self._log(CORRELATION_ROTATION, rr.BarChart(curve, abscissa=abscissa))
-        self._log(CORRELATION_TRANSLATION, rr.Image(to_u8(np.asarray(translation_surface))))
+        surface = np.asarray(translation_surface)
+        self._log(CORRELATION_TRANSLATION_IMAGE, rr.Image(to_u8(surface)))
+        if translation_peak is not None:
+            pixels = surface_pixels(translation_peak, surface.shape)
+            peak = rr.Points2D(pixels, colors=[PEAK_COLOUR], radii=DETECTION_RADIUS_PX)
+            self._log(CORRELATION_TRANSLATION_PEAK, peak)
+
+    def log_pair_quality(self, rotation_psr: float, translation_psr: float) -> None:
+        """Peak-to-sidelobe ratios of a pair's rotation and translation correlations (the pair is
+        flagged invalid when the weaker falls below the front-end's minimum)."""
+        self._scalar(f"{SERIES_PSR}/rotation", rotation_psr, "rotation PSR")
+        self._scalar(f"{SERIES_PSR}/translation", translation_psr, "translation PSR")
 
     # -- time series --------------------------------------------------------------------------
 
     def log_errors(self, position_error: float, yaw_error: float) -> None:
-        """Position (m) and yaw (rad) error against ground truth."""
+        """Position (m) and yaw (rad, drawn in degrees) error against ground truth."""
         self._scalar(SERIES_POSITION_ERROR, position_error, "position error [m]")
-        self._scalar(SERIES_YAW_ERROR, yaw_error, "yaw error [rad]")
+        self._scalar(SERIES_YAW_ERROR, np.degrees(yaw_error), "yaw error [deg]")
 
     def log_nis(self, sensor: str, value: float) -> None:
         """Normalised innovation squared of one sensor's update."""
@@ -599,10 +723,12 @@ def make_sink(
     recording_name: str = "radarslam",
     *,
     grpc_port: int | None = None,
+    image_every: int = 1,
 ) -> Sink:
     """The sink for a `--rerun` option: None → NullSink; a path ending in .rrd → a file written
     without a viewer; "spawn" → a viewer process; "serve" → a gRPC server (URL printed to stderr
-    and kept in `sink.url`). Anything else raises ValueError."""
+    and kept in `sink.url`). Anything else raises ValueError. Radar images are logged every
+    `image_every` scans (see `RerunSink.wants_images`)."""
     if target is None:
         return NullSink()
     text = str(target)
@@ -611,7 +737,7 @@ def make_sink(
             f"unknown rerun target {text!r}: expected a path ending in {RRD_SUFFIX}, "
             f"{SPAWN!r} or {SERVE!r}"
         )
-    sink = RerunSink(app_id, recording_name)
+    sink = RerunSink(app_id, recording_name, image_every)
     if text == SPAWN:
         sink.spawn()
     elif text == SERVE:

@@ -7,7 +7,9 @@ typestore; the custom types come from the definitions embedded in the file.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+import struct
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +22,15 @@ from rosbags.typesys import Stores, get_typestore
 from radarslam.datasets import messages as M
 from radarslam.datasets.base import DatasetReader, DatasetSummary, StreamInfo, register
 from radarslam.errors import DatasetError
-from radarslam.types import PolarScan, Record
+from radarslam.types import (
+    FixStatus,
+    GnssFix,
+    GroundTruthPose,
+    GyroSample,
+    OdometerSample,
+    PolarScan,
+    Record,
+)
 
 SCENARIO_FILE = "scenario.yaml"
 
@@ -86,8 +96,7 @@ class BagDataset(DatasetReader):
             counts: dict[str, int] = {}
             for conn, _, raw in reader.messages(connections=conns):
                 index = counts[conn.topic] = counts.get(conn.topic, -1) + 1
-                msg = reader.deserialize(raw, conn.msgtype)
-                record = self._convert(conn.topic, conn.msgtype, msg, index)
+                record = self._record(reader, conn, raw, index)
                 if record is not None:
                     yield record
         except DatasetError:
@@ -96,6 +105,13 @@ class BagDataset(DatasetReader):
             raise DatasetError(f"{self.path}: damaged bag: {exc}") from None
         finally:
             reader.close()
+
+    def _record(self, reader: AnyReader, conn: Any, raw: bytes, index: int) -> Record | None:
+        fast = _FAST_DECODERS.get(conn.msgtype) if raw[:2] == _CDR_LE else None
+        if fast is not None:
+            return fast(raw, conn.topic)
+        msg = reader.deserialize(raw, conn.msgtype)
+        return self._convert(conn.topic, conn.msgtype, msg, index)
 
     def _convert(self, topic: str, msgtype: str, msg: Any, index: int) -> Record | None:
         if msgtype == M.POLAR_SCAN:
@@ -191,3 +207,77 @@ def _phaser_geometry(sweep: Any) -> dict[str, object]:
         "phaser range bins": sweep.data.shape[1],
         "phaser range resolution": f"{sweep.range_resolution:.2f} m",
     }
+
+
+# --- direct decoding of the high-rate standard messages -----------------------------------------
+# Imu, Odometry and NavSatFix are most of a bag's messages; generic deserialisation builds a
+# nested message object for each only to read a few fields. These read those fields from the
+# little-endian CDR bytes (fields aligned to their size from the payload start, after the 4-byte
+# encapsulation header) and give the same records, value for value, as the `messages` converters.
+
+_CDR_LE = b"\x00\x01"  # encapsulation header of little-endian plain CDR
+_PAYLOAD = 4  # bytes of CDR encapsulation header
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
+_U32 = struct.Struct("<I")
+_IMU = struct.Struct("<120xd64xd")  # angular_velocity.z, angular_velocity_covariance[8]
+_IMU_SIZE = 296  # quaternion, 3 x (vector3 + 9 covariances) after the header
+_ODOMETRY = struct.Struct("<3d16x2d288xd32xdd")  # x y z, q.z q.w, twist x, angular z, cov[0]
+_ODOMETRY_SIZE = 680  # pose (7 doubles) + 36 covariances, twist (6 doubles) + 36 covariances
+_I8 = struct.Struct("<b")
+_FIX = struct.Struct("<12d")  # latitude, longitude, altitude, position_covariance[9]
+_FIX_SIZE = 97  # 12 doubles and the covariance type (uint8)
+
+
+def _align(pos: int, size: int) -> int:
+    return pos + (-(pos - _PAYLOAD) % size)
+
+
+def _after_string(raw: bytes, pos: int) -> int:
+    """The position after a CDR string at pos (uint32 length with the NUL, then the bytes)."""
+    pos = _align(pos, 4)
+    return pos + 4 + _U32.unpack_from(raw, pos)[0]
+
+
+def _header(raw: bytes) -> tuple[float, int]:
+    """std_msgs/Header: the stamp in seconds and the position after the frame id."""
+    sec, nanosec = _STAMP.unpack_from(raw, _PAYLOAD)
+    return (sec * M.NS + nanosec) / M.NS, _after_string(raw, _PAYLOAD + 8)
+
+
+def _body(raw: bytes, pos: int, size: int) -> int:
+    """Start of a message's fixed-size, 8-aligned body; checks the message ends with it."""
+    pos = _align(pos, 8)
+    if not 0 <= len(raw) - (pos + size) <= 3:  # as rosbags: at most 3 bytes of padding
+        raise ValueError(f"a CDR message of {len(raw)} bytes does not match its type")
+    return pos
+
+
+def _imu(raw: bytes, topic: str) -> GyroSample:
+    t, pos = _header(raw)
+    rate, variance = _IMU.unpack_from(raw, _body(raw, pos, _IMU_SIZE))
+    return GyroSample(t, rate, math.sqrt(max(variance, 0.0)))
+
+
+def _odometry(raw: bytes, topic: str) -> OdometerSample | GroundTruthPose:
+    t, pos = _header(raw)
+    pos = _body(raw, _after_string(raw, pos), _ODOMETRY_SIZE)  # after child_frame_id
+    x, y, _, qz, qw, v, yaw_rate, variance = _ODOMETRY.unpack_from(raw, pos)
+    if topic.startswith("/ground_truth"):
+        yaw = math.remainder(2.0 * math.atan2(qz, qw), 2 * math.pi)
+        return GroundTruthPose(t, x, y, yaw, v, yaw_rate)
+    return OdometerSample(t, x, v, math.sqrt(max(variance, 0.0)))
+
+
+def _fix(raw: bytes, topic: str) -> GnssFix:
+    t, pos = _header(raw)
+    (status,) = _I8.unpack_from(raw, pos)  # NavSatStatus: int8 status, uint16 service
+    body = _body(raw, _align(pos + 1, 2) + 2, _FIX_SIZE)
+    lat, lon, alt, *cov = _FIX.unpack_from(raw, body)
+    return GnssFix(t, lat, lon, alt, FixStatus(status), tuple(cov))
+
+
+_FAST_DECODERS: dict[str, Callable[[bytes, str], Record]] = {
+    M.IMU: _imu,
+    M.ODOMETRY: _odometry,
+    M.NAVSATFIX: _fix,
+}

@@ -27,6 +27,7 @@ from fusion.ekf import (
     landmark_h,
     landmark_jacobians,
     motion_model,
+    process_noise,
     relative_pose_h,
     relative_pose_jacobian,
 )
@@ -521,3 +522,62 @@ def test_gate_relocks_after_consecutive_rejections(relock_after):
         assert stats.forced >= 1
         assert stats.rejected == relock_after * stats.forced
         assert ekf.yaw_rate == pytest.approx(0.5, abs=0.01)
+
+
+def _state(ekf: FallbackEkf) -> tuple[np.ndarray, np.ndarray]:
+    return ekf.x.copy(), ekf.P.copy()
+
+
+@pytest.mark.parametrize("dim", [N_CORE, N_AUGMENTED])
+def test_predict_and_update_are_filterpys_bit_for_bit(dim):
+    """The lean steps do filterpy's arithmetic: the same numbers to the last bit."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    rng = np.random.default_rng(dim)
+    ekf = FallbackEkf()
+    ekf.reset(0.0, np.array([1.0, -2.0, 0.4, 5.0, 0.1, 0.01]), np.diag(rng.uniform(0.1, 1, 6)))
+    if dim == N_AUGMENTED:
+        ekf.clone(0.0)
+    for _ in range(5):
+        ekf.predict(0.02)
+    x, p = _state(ekf)
+    # filterpy's own predict with this model's F and Q, then the same symmetrisation
+    reference = FallbackEkf()
+    reference.x, reference.P = x.copy(), p.copy()
+    reference._set_dim(dim)
+    reference._dt = 0.02
+    reference.Q = np.zeros((dim, dim))
+    reference.Q[:N_CORE, :N_CORE] = process_noise(x, 0.02, reference.params)
+    ExtendedKalmanFilter.predict(reference)
+    ekf.predict(0.02)
+    np.testing.assert_array_equal(ekf.x, reference.x)
+    np.testing.assert_array_equal(ekf.P, 0.5 * (reference.P + reference.P.T))
+    for rows in (1, 2, 3):
+        h = rng.normal(size=(rows, dim))
+        z, hx = rng.normal(size=rows), rng.normal(size=rows)
+        r = np.diag(rng.uniform(0.01, 0.1, rows))
+        before = _state(ekf)
+        ExtendedKalmanFilter.update(ekf, z, lambda _x, h=h: h, lambda _x, hx=hx: hx, R=r)
+        expected = _state(ekf)
+        ekf.x, ekf.P = before
+        ekf._update(z, hx, h, r, np.subtract)
+        np.testing.assert_array_equal(ekf.x, expected[0])
+        np.testing.assert_array_equal(ekf.P, expected[1])
+
+
+def test_odometer_variance_carries_correlated_error_at_any_rate():
+    p = EkfParams()
+
+    def variances(rate_hz: float) -> list[float]:
+        ekf = FallbackEkf(p)
+        return [
+            ekf._odometer_variance(OdometerSample(k / rate_hz, 0.0, 2.0, 0.02)) for k in range(3)
+        ]
+
+    fast, slow = variances(50.0), variances(10.0)
+    correlated = (p.odometer_scale_sigma * 2.0) ** 2 * p.odometer_error_time
+    assert fast[1] == pytest.approx(0.02**2 + correlated * 50.0)
+    # Information per second from the correlated part is the same at 50 Hz and 10 Hz.
+    assert 50.0 / (fast[2] - 0.02**2) == pytest.approx(10.0 / (slow[2] - 0.02**2))
+    standing = FallbackEkf(p)._odometer_variance(OdometerSample(0.0, 0.0, 0.0, 0.02))
+    assert standing == pytest.approx(0.02**2)

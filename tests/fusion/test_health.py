@@ -337,3 +337,75 @@ def test_radar_odometry_low_quality_over_the_window_degrades():
     degraded = first_event(monitor, "radar_odometry", DEGRADED)
     assert degraded.t == pytest.approx(0.25 * 11)  # (20, 7, 7, 7, 7) = 9.6 passes; five 7s do not
     assert "mean quality 7.00 over 5 pairs below 8" in degraded.reason
+
+
+def test_outside_evidence_degrades_and_clears():
+    monitor = HealthMonitor({"gyro": SensorHealthParams(timeout_s=10.0, recover_after_s=1.0)})
+    monitor.report_check("gyro", 1.0, Check.BIAS, "bias step of +0.0200 rad/s")
+    assert monitor.state("gyro") is HealthState.DEGRADED
+    assert "bias step" in monitor.events[-1].reason
+    monitor.report_check("gyro", 1.5, Check.BIAS, None)
+    assert monitor.state("gyro") is HealthState.RECOVERING
+    monitor.tick(2.6)
+    assert monitor.state("gyro") is HealthState.OK
+
+
+# --- ticks that skip idle sensors ----------------------------------------------------------------
+
+
+def random_feed(seed: int, duration: float = 60.0):
+    """Jittered messages with outages, NaN and stuck values, NIS spikes, invalid pairs and bad
+    fixes, and ticks in between: (time, method, arguments), time-ordered."""
+    rng = np.random.default_rng(seed)
+
+    def times(period: float) -> np.ndarray:
+        t = np.arange(0.0, duration, period) + rng.uniform(
+            0.0, 0.5 * period, int(duration / period)
+        )
+        lo, hi = np.sort(rng.uniform(0.0, duration, 2))
+        return t[(t < lo) | (t > hi) | (hi - lo > 0.2 * duration)]  # an outage, unless long
+
+    feed = []
+    for t in times(0.01):
+        rate = math.nan if rng.random() < 0.002 else 0.1 + 1e-3 * rng.normal()
+        feed.append((t, "observe_gyro", (GyroSample(t, rate, 0.005),)))
+        if rng.random() < 0.1:
+            feed.append((t, "report_nis", (Stream.GYRO, t, float(rng.chisquare(1) * 3), 1)))
+    for t in times(0.02):
+        feed.append((t, "observe_odometer", (OdometerSample(t, 0.0, 0.0, 0.05),)))  # stuck
+    for t in times(1.0):
+        status = FixStatus.NO_FIX if rng.random() < 0.1 else FixStatus.FIX
+        feed.append((t, "observe_gnss", (fix(t, status),)))
+    for t in times(0.5):
+        quality = float(rng.uniform(2.0, 30.0))
+        feed.append((t, "observe_scan", (t,)))
+        feed.append((t, "observe_radar_odometry", (pair(t, quality, quality > 6.0),)))
+    feed += [(t, "tick", (t,)) for t in np.sort(rng.uniform(0.0, duration, 6000))]
+    return sorted(feed, key=lambda item: item[0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_skipping_idle_sensors_changes_no_event_or_status(seed):
+    skipping, judging_all = HealthMonitor(), HealthMonitor()
+    for s in judging_all._sensors.values():
+        s.idle_until = lambda start: -math.inf  # judge every sensor on every call
+    for _, method, args in random_feed(seed):
+        for monitor in (skipping, judging_all):
+            getattr(monitor, method)(*args)
+        if method == "tick" and seed % 2:
+            for name in skipping.sensors:  # repr: nan figures compare equal
+                assert repr(skipping.status(name)) == repr(judging_all.status(name))
+    assert skipping.events == judging_all.events
+    assert len(skipping.events) > 20
+    for name in skipping.sensors:
+        assert repr(skipping.status(name)) == repr(judging_all.status(name))
+
+
+def test_a_timed_out_sensor_reports_the_gap_of_the_latest_tick():
+    monitor = HealthMonitor()
+    monitor.observe_gyro(GyroSample(0.0, 0.1, 0.005))
+    for t in np.arange(0.01, 3.0, 0.01):
+        monitor.tick(float(t))
+    reasons = monitor.status(Stream.GYRO).reasons
+    assert monitor.state(Stream.GYRO) is FAILED
+    assert reasons == ("timeout: no message for 2.990 s (timeout 0.1 s)",)

@@ -161,3 +161,46 @@ def test_phaser_bag_holds_radardata_sweeps(tmp_path):
     sweeps = [r for r in records_of(tmp_path / "ph") if isinstance(r, PhaserSweep)]
     assert len(sweeps) >= 5 and {s.pan_deg for s in sweeps} == {-30, -15, 0, 15, 30}
     assert sweeps[0].data.shape == (161, small.radar.phaser.n_bins) and sweeps[0].robot_pose_id == 0
+
+
+def standard_messages():
+    """Imu, Odometry and NavSatFix messages with frame ids of every length mod 8 (alignment)."""
+    from radarslam.datasets import messages as M
+    from radarslam.types import FixStatus, GnssFix, GroundTruthPose, GyroSample, OdometerSample
+
+    store = M.typestore()
+    factory = M.MessageFactory(store)
+    records = [
+        GyroSample(12.345678912, -0.0312, 0.004),
+        OdometerSample(13.5, 42.25, 3.75, 0.05),
+        GroundTruthPose(14.0, 1.5, -2.25, 3.0, 4.5, -0.125),
+        GnssFix(15.25, 49.01, 8.4, 112.5, FixStatus.SBAS_FIX, tuple(0.1 * i for i in range(9))),
+        GnssFix(16.0, np.nan, np.nan, np.nan, FixStatus.NO_FIX, (0.0,) * 9),
+    ]
+    for length in range(8):
+        for record in records:
+            msgtype, msg = factory.to_message(record)
+            msg = dataclasses.replace(msg, header=factory.header(record.t, "f" * length))
+            if msgtype == M.ODOMETRY:
+                msg = dataclasses.replace(msg, child_frame_id="c" * (7 - length))
+            topic = "/ground_truth/pose" if isinstance(record, GroundTruthPose) else "/x"
+            yield topic, msgtype, bytes(store.serialize_cdr(msg, msgtype)), store
+
+
+def test_direct_decoding_gives_the_records_of_generic_deserialisation():
+    from radarslam.datasets.rosbag import _FAST_DECODERS, BagDataset
+
+    reader = BagDataset(Path("."))
+    for topic, msgtype, raw, store in standard_messages():
+        generic = reader._convert(topic, msgtype, store.deserialize_cdr(raw, msgtype), 0)
+        assert repr(_FAST_DECODERS[msgtype](raw, topic)) == repr(generic)  # repr: nan == nan
+
+
+def test_direct_decoding_rejects_a_message_of_the_wrong_size():
+    from radarslam.datasets.rosbag import _FAST_DECODERS
+
+    for topic, msgtype, raw, _ in standard_messages():
+        with pytest.raises(ValueError, match="does not match"):
+            _FAST_DECODERS[msgtype](raw[:-8], topic)
+        with pytest.raises(ValueError, match="does not match"):
+            _FAST_DECODERS[msgtype](raw + bytes(8), topic)

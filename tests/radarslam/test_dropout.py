@@ -20,8 +20,10 @@ from radarslam import dropout
 from radarslam.cli import main
 from radarslam.dropout_report import RUN_KEYS, detect_latency, estimator_result, mode_times
 from radarslam.errors import ConfigError, RadarSlamError
+from radarslam.slam_viz import SWEEP_PERIOD
 from sim.faults import parse_faults
 from sim.scenarios import ScenarioName
+from viz.rerun_log import mode_colour
 
 DURATION = 30.0
 
@@ -33,6 +35,7 @@ class FakeRun:
     error: np.ndarray
     modes: list[str]
     events: list[tuple[float, str, str, str, str]]
+    nees_in_bounds: float | None = None
 
 
 def fake_simulate(cfg, out: Path) -> None:
@@ -61,7 +64,7 @@ def fake_estimate(bag: Path, names) -> dict[str, FakeRun]:
         if supervised and doc["faults"]:
             onset = min(f["start"] for f in doc["faults"])
             events = [(onset + 0.5, "gnss", "ok", "degraded", "no_fix: 3 s")]
-        runs[name] = FakeRun(name, t, error, modes, events)
+        runs[name] = FakeRun(name, t, error, modes, events, 0.93 if name == "ekf" else None)
     return runs
 
 
@@ -257,6 +260,8 @@ def test_sweep_writes_the_documented_report(tmp_path, fakes):
     assert graph["max_err"]["mean"] == pytest.approx(0.205)
     assert graph["max_err"]["std"] == pytest.approx(0.01 / math.sqrt(2))
     assert table[("gnss_outage_120s", "supervised")]["detect_latency_s"]["detected"] == 2
+    assert table[("clean", "ekf")]["nees_in_bounds"]["mean"] == pytest.approx(0.93)
+    assert table[("clean", "graph")]["nees_in_bounds"]["mean"] is None
     assert doc["summary"]["scenarios"]["radar_blackout_30s"] == "radar_blackout@10-27"
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(
         f"{s}__seed{k}.json"
@@ -266,6 +271,7 @@ def test_sweep_writes_the_documented_report(tmp_path, fakes):
     assert not (out / "work").exists()  # bags deleted
     md = (out / "report.md").read_text()
     assert "| gnss_outage_120s | supervised |" in md and "(2/2)" in md
+    assert "| 93 % |" in md
     assert "figures/radar_blackout_30s.png" in md
     for name in ("clean", "gnss_outage_120s", "radar_blackout_30s"):
         png = out / "figures" / f"{name}.png"
@@ -508,3 +514,67 @@ def test_cli_unknown_scene_and_existing_output(tmp_path, fakes, capsys):
     assert code == 2 and "exists (use --resume" in one_line(err)
     code, err = cli(capsys, tmp_path / "s", "--resume")
     assert code == 2 and "holds no dropout sweep" in one_line(err)
+
+
+# --- Rerun recordings --------------------------------------------------------------------------
+
+
+def test_rerun_option_names_one_file_per_unit(tmp_path):
+    folder = dropout.parse_rerun(str(tmp_path / "rec"))
+    assert folder == str(tmp_path / "rec" / "{scenario}_seed{seed}.rrd")
+    template = dropout.parse_rerun(str(tmp_path / "{seed}-{scenario}.rrd"))
+    job = dropout.UnitJob(
+        dropout.Unit("gnss_multipath", "x", 3), ScenarioName.ORCHARD, 30.0, ("ekf",), tmp_path,
+        template,
+    )  # fmt: skip
+    recording = dropout.recording_of(job)
+    assert recording is not None and recording.path == tmp_path / "3-gnss_multipath.rrd"
+    assert "gnss_multipath" in recording.name and "seed3" in recording.name
+    assert dropout.parse_rerun(None) is None
+    for bad in ("spawn", str(tmp_path / "one.rrd"), str(tmp_path / "{scenario}{x}.rrd")):
+        with pytest.raises(ConfigError, match="--rerun"):
+            dropout.parse_rerun(bad)
+
+
+def test_cli_rejects_a_rerun_target_that_names_no_run(tmp_path, fakes, capsys):
+    code, err = cli(capsys, tmp_path / "s", "--rerun", "serve")
+    assert code == 2 and "one file per run" in one_line(err)
+    code, err = cli(capsys, tmp_path / "s", "--rerun", str(tmp_path / "all.rrd"))
+    assert code == 2 and "must name each run" in one_line(err)
+    assert not (tmp_path / "s").exists()
+
+
+def test_each_unit_writes_its_recording_in_its_worker(tmp_path):
+    """Real simulation and estimators, in a spawned worker (nothing of rerun is inherited)."""
+    from tests.viz.rrd import column_values, entity_rows, recording_name
+
+    rec = tmp_path / "rec"
+    p = dropout.plan_sweep(
+        ScenarioName.ORCHARD, tmp_path / "s", "radar_blackout_30s", 1, 8.0, rerun=str(rec)
+    )
+    spawn = multiprocessing.get_context("spawn")
+    result = dropout.run_sweep(p, executor_factory=lambda: ProcessPoolExecutor(1, mp_context=spawn))
+    assert result.failed == 0 and result.lost == {}
+    path = rec / "radar_blackout_30s_seed0.rrd"
+    assert [f.name for f in rec.iterdir()] == [path.name]
+    assert recording_name(path) == "dropout radar_blackout_30s seed0"
+    rows = entity_rows(path)
+    others = {f"/world/estimators/{n}" for n in dropout.ESTIMATORS if n != "supervised"}
+    assert others | {"/world/trajectory/ground_truth", "/world/trajectory/estimate"} <= set(rows)
+    times = column_values(path, "/world/ground_truth", "sensor_time")
+    seconds = np.array([t.total_seconds() for t in times])
+    in_blackout = np.sum((seconds > 2.66) & (seconds < 7.2))
+    assert in_blackout >= (7.2 - 2.66) / SWEEP_PERIOD - 2  # sampled on without radar scans
+    events = [e[0] for e in column_values(path, "/events", "TextLog:text")]
+    assert any(e.startswith("fault radar_blackout starts (2.66-7.2 s") for e in events)
+    assert "fault radar_blackout ends" in events
+    record = json.loads((tmp_path / "s" / "runs" / "radar_blackout_30s__seed0.json").read_text())
+    modes = record["results"]["supervised"]["mode_time_s"]
+    colours = column_values(path, "/world/trajectory/estimate", "LineStrips2D:colors")
+    assert {c for row in colours for c in row} == {_rgba(mode_colour(m)) for m in modes}
+
+
+def _rgba(colour: tuple[int, int, int]) -> int:
+    """Rerun's packed 0xRRGGBBAA colour."""
+    r, g, b = colour
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF

@@ -8,10 +8,12 @@ import pytest
 
 from radarslam.config import RadarKind, RadarOptions, SimulationConfig
 from radarslam.landmark_eval import ScoreAccumulator, match_to_truth, visible_landmarks
+from radarslam.landmarks import PHASER_MAP_EXTENT, PHASER_MAP_RESOLUTION, PPI_PIXELS
 from radarslam.simulation import simulate
 from radarslam.types import SceneTruth
 from sim.scenarios import ScenarioName
 from tests.radarslam.test_cli import assert_one_line_error, run
+from tests.viz.rrd import column_values, entity_rows
 
 
 def bag(tmp_path_factory, radar: RadarKind, duration: float):
@@ -128,3 +130,64 @@ def test_rerun_recording_of_odometry_and_landmarks(k2pi_bag, tmp_path, capsys, c
     chunks = [c for c in RrdReader(rrd).store().stream().to_chunks() if not c.is_static]
     scans = sum(c.num_rows for c in chunks if c.entity_path == "/radar/polar")
     assert scans == 12  # one polar image per scan of the 12 s bag
+
+
+def test_landmarks_rerun_shows_each_scan_as_a_ppi_with_its_trees(k2pi_bag, tmp_path, capsys):
+    out, rrd = tmp_path / "trees.csv", tmp_path / "run.rrd"
+    code, _, _ = run(capsys, "landmarks", k2pi_bag, "--out", out, "--rerun", rrd)
+    assert code == 0
+    rows = entity_rows(rrd)
+    assert rows["/radar/ppi/image"] == rows["/radar/ppi/detections"] == 12
+    trees_per_scan = np.bincount([int(r["scan"]) for r in read_csv(out)], minlength=12)
+    points = column_values(rrd, "/radar/ppi/detections", "Points2D:positions")
+    assert [len(p) for p in points] == trees_per_scan.tolist()  # every tree, on its scan
+    pixels = np.concatenate([np.asarray(p) for p in points])
+    assert np.all((pixels > 0) & (pixels < PPI_PIXELS))  # inside the image
+
+
+def test_rerun_every_thins_out_the_images_only(k2pi_bag, tmp_path, capsys):
+    out, rrd = tmp_path / "trees.csv", tmp_path / "run.rrd"
+    argv = ["--rerun", rrd, "--rerun-every", "5"]
+    code, _, _ = run(capsys, "landmarks", k2pi_bag, "--out", out, *argv)
+    assert code == 0
+    rows = entity_rows(rrd)
+    assert rows["/radar/ppi/image"] == rows["/radar/polar"] == 3  # scans 0, 5 and 10
+    assert rows["/world/observations"] == 12
+
+
+def test_phaser_rerun_shows_the_fused_xy_map_with_the_trees(phaser_bag, tmp_path, capsys):
+    out, rrd = tmp_path / "trees.csv", tmp_path / "run.rrd"
+    code, _, _ = run(capsys, "landmarks", phaser_bag, "--out", out, "--rerun", rrd)
+    assert code == 0
+    stops = read_csv(out)
+    n_stops = len({r["scan"] for r in stops})
+    rows = entity_rows(rrd)
+    assert rows["/radar/phaser/image"] == rows["/radar/phaser/detections"] >= n_stops
+    points = column_values(rrd, "/radar/phaser/detections", "Points2D:positions")
+    assert sum(len(p) for p in points) == len(stops)
+    side = round((PHASER_MAP_EXTENT[1] - PHASER_MAP_EXTENT[0]) / PHASER_MAP_RESOLUTION)
+    pixels = np.concatenate([np.asarray(p) for p in points])
+    assert np.all((pixels > 0) & (pixels < side))
+
+
+def test_ppi_view_builds_one_geometry_and_draws_a_target_under_its_detection():
+    """A real sensor's azimuths jitter from scan to scan; the display PPI must not rebuild its
+    cached geometry for that, and a target must land where `log_ppi` draws its detection."""
+    from radarslam.landmarks import PpiView
+    from radarslam.types import PolarScan
+    from viz.rerun_log import ppi_pixels
+
+    n_rays, bin_size, target = 400, 0.0438, np.array([10.0, 5.0])
+    view, rng = PpiView(25.0), np.random.default_rng(0)
+    for k in range(3):
+        azimuths = np.angle(np.exp(1j * (np.arange(n_rays) * 2 * np.pi / n_rays + 0.01 * k)))
+        azimuths += rng.normal(0.0, 0.002, n_rays)
+        power = np.ones((n_rays, 1000), np.float32)
+        ray = np.argmin(np.abs(np.angle(np.exp(1j * (azimuths - np.arctan2(*target[::-1]))))))
+        power[ray, round(np.hypot(*target) / bin_size)] = 1e6
+        image = view.image(PolarScan(0.0, azimuths, np.zeros(n_rays), bin_size, power=power))
+        row, col = np.unravel_index(np.argmax(image), image.shape)
+        np.testing.assert_allclose(
+            ppi_pixels(target[None], image.shape, view.extent), [[col + 0.5, row + 0.5]], atol=1.0
+        )
+    assert image.shape == (PPI_PIXELS, PPI_PIXELS) and len(view.cache._cache) == 1

@@ -5,6 +5,7 @@ import pytest
 
 from radarslam.trajectory import Trajectory2D, compose, read_tum, write_tum
 from tests.radarslam.test_cli import assert_one_line_error, run
+from tests.viz.rrd import column_values, entity_rows
 
 
 @pytest.fixture(scope="module")
@@ -94,3 +95,30 @@ def test_se2_alignment_recovers_a_rigid_offset_even_on_a_straight_line():
     aligned = align_se2(est, gt)
     np.testing.assert_allclose([aligned.x, aligned.y], [gt.x, gt.y], atol=1e-9)
     assert ate_rpe(est, gt)[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_rerun_recording_has_the_correlations_of_every_pair(exp2_bag, tmp_path, capsys):
+    from radarslam.odometry import CORRELATION_HALF
+
+    rrd = tmp_path / "odo.rrd"
+    code, _, _ = run(capsys, "odometry", exp2_bag, "--out", tmp_path / "est.tum", "--rerun", rrd)
+    assert code == 0
+    rows = entity_rows(rrd)
+    pairs = 13  # 14 scans
+    assert rows["/radar/correlation/rotation"] == pairs
+    assert rows["/radar/correlation/translation/image"] == pairs
+    assert rows["/radar/correlation/translation/peak"] == pairs
+    assert (
+        rows["/series/odometry/psr/rotation"] == rows["/series/odometry/psr/translation"] == pairs
+    )
+    assert rows["/radar/polar"] == 14
+    side = 2 * CORRELATION_HALF + 1
+    formats = column_values(rrd, "/radar/correlation/translation/image", "Image:format")
+    assert {(f[0]["width"], f[0]["height"]) for f in formats} == {(side, side)}
+    abscissa = column_values(rrd, "/radar/correlation/rotation", "BarChart:abscissa")
+    degrees = np.asarray(abscissa[0][0]["buffer"])
+    assert len(degrees) == 360 and degrees.min() == -90.0 and degrees.max() < 90.0
+    points = column_values(rrd, "/radar/correlation/translation/peak", "Points2D:positions")
+    peaks = np.array([p[0] for p in points])  # (column, row) of the estimated shift
+    assert np.all(np.abs(peaks - side / 2) < CORRELATION_HALF)  # a shift the crop shows
+    assert np.all(peaks[:, 1] < side / 2)  # the vehicle drives forward: drawn up, as in the PPI

@@ -11,6 +11,7 @@ from radarslam.trajectory import read_tum
 from sim.scenarios import ScenarioName
 from tests.radarslam.test_cli import assert_one_line_error, run
 from tests.radarslam.test_navtech_readers import oxford_folder
+from tests.viz.rrd import column_values, entity_rows
 
 METRIC_KEYS = {"ate_rmse", "rpe", "kitti_t_pct", "kitti_r_deg_per_100m", "map_rmse"}
 
@@ -140,12 +141,15 @@ def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_p
     paths = set(store.schema().entity_paths())
     assert {"/world/vehicle", "/world/trajectory/ground_truth", "/radar/polar"} <= paths
     assert {"/series/nis/gyro", "/series/nis/gnss", "/series/timing/update"} <= paths
-    rows = sum(
-        c.num_rows
-        for c in store.stream().to_chunks()
-        if c.entity_path == "/world/vehicle" and not c.is_static
-    )
-    assert rows == len(read_tum(out / "trajectory.tum"))
+    rows = entity_rows(rrd)
+    assert rows["/world/vehicle"] == len(read_tum(out / "trajectory.tum"))
+    scans = 25
+    assert rows["/radar/correlation/rotation"] == scans - 1  # one per registered pair
+    assert rows["/radar/correlation/translation/image"] == scans - 1
+    assert rows["/series/odometry/psr/translation"] == scans - 1
+    assert rows["/radar/ppi/image"] == rows["/radar/ppi/detections"] == scans  # landmarks on
+    trees = column_values(rrd, "/radar/ppi/detections", "Points2D:positions")
+    assert min(len(t) for t in trees) > 0
 
 
 def test_bad_rerun_target(orchard_bag, tmp_path, capsys):

@@ -24,10 +24,14 @@ from viz.rerun_log import (
     ppi_pixels,
     robot_to_world,
     split_by_tag,
+    surface_pixels,
     to_u8,
+    xy_map_pixels,
+    xy_map_view,
 )
 
 N_SCANS = 20
+PHASER_EXTENT = (-2.5, 2.5, -2.0, 2.0)  # x_min, x_max, y_min, y_max of a 50 x 40 XY map
 MODES = ["GRAPH"] * 8 + ["EKF"] * 6 + ["DEAD_RECKONING"] * 6
 WALL_T0 = 1.7e9
 
@@ -65,10 +69,14 @@ def _workload(sink: Sink, n_scans: int = N_SCANS) -> None:
         sink.log_observations(pose, _observations(pose.t), matched)
         sink.log_polar_scan(_polar_scan(pose.t))
         sink.log_ppi(np.random.default_rng(k).random((64, 64)), 30.0, np.array([[5.0, 1.0]]))
-        sink.log_phaser_map(np.random.default_rng(k).random((40, 50)))
-        sink.log_correlation(
-            np.cos(np.linspace(0, 6, 90)), np.random.default_rng(k).random((32, 32))
+        sink.log_phaser_map(
+            np.random.default_rng(k).random((40, 50)), PHASER_EXTENT, np.array([[2.0, -1.0]])
         )
+        angles = np.linspace(-90.0, 88.0, 90)
+        surface = np.random.default_rng(k).random((33, 33))
+        sink.log_correlation(np.cos(np.radians(angles)), surface, angles, (1.5, -0.5))
+        sink.log_pair_quality(20.0 + k, 15.0)
+        sink.log_track("dead_reckoning", pose.x, pose.y + 1.0)
         sink.log_errors(0.1 * k, 0.01 * k)
         sink.log_nis("gnss", 1.5)
         sink.log_health("radar", k % 3)
@@ -122,9 +130,14 @@ def test_rrd_has_the_expected_entities_and_timelines(rrd_file: Path) -> None:
         rerun_log.RADAR_POLAR,
         rerun_log.RADAR_PPI_IMAGE,
         rerun_log.RADAR_PPI_DETECTIONS,
-        rerun_log.RADAR_PHASER,
+        rerun_log.RADAR_PHASER_IMAGE,
+        rerun_log.RADAR_PHASER_DETECTIONS,
         rerun_log.CORRELATION_ROTATION,
-        rerun_log.CORRELATION_TRANSLATION,
+        rerun_log.CORRELATION_TRANSLATION_IMAGE,
+        rerun_log.CORRELATION_TRANSLATION_PEAK,
+        f"{rerun_log.SERIES_PSR}/rotation",
+        f"{rerun_log.SERIES_PSR}/translation",
+        f"{rerun_log.ESTIMATORS}/dead_reckoning",
         rerun_log.SERIES_POSITION_ERROR,
         rerun_log.SERIES_YAW_ERROR,
         f"{rerun_log.SERIES_NIS}/gnss",
@@ -137,6 +150,8 @@ def test_rrd_has_the_expected_entities_and_timelines(rrd_file: Path) -> None:
 def test_one_vehicle_row_per_scan(rrd_file: Path) -> None:
     rows, _, scans = _read(rrd_file)
     assert rows[f"/{rerun_log.VEHICLE}"] == N_SCANS
+    assert rows[f"/{rerun_log.CORRELATION_ROTATION}"] == N_SCANS
+    assert rows[f"/{rerun_log.ESTIMATORS}/dead_reckoning"] == N_SCANS
     assert sorted(scans[f"/{rerun_log.VEHICLE}"]) == list(range(N_SCANS))
     assert rows[f"/{rerun_log.GNSS_REJECTED}"] == len(range(0, N_SCANS, 5))
 
@@ -348,3 +363,105 @@ def test_polar_image_pools_bins_and_keeps_the_peak(monkeypatch: pytest.MonkeyPat
     image = rerun_log.polar_image(_polar_scan(0.0))
     assert image.shape == (64, 100) and image.dtype == np.uint8
     assert np.all(image[:, 33] == 255)
+
+
+# -- the world view's orientation ----------------------------------------------------------------
+
+
+def _static_world_scale(path: Path) -> list[float]:
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(path).store().stream().to_chunks():
+        if chunk.entity_path == f"/{rerun_log.WORLD}" and chunk.is_static:
+            return chunk.to_record_batch().column("Transform3D:scale").to_pylist()[0][0]
+    raise AssertionError("no static transform at /world")
+
+
+def _blueprint_views(path: Path) -> dict[str, tuple[str, str]]:
+    """View entity -> (space origin, contents query) of the recording's blueprint."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    views: dict[str, dict[str, str]] = {}
+    for chunk in reader.store(store=reader.blueprints()[0]).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        for column, key in (("ViewBlueprint:space_origin", "origin"), ("ViewContents:query", "q")):
+            if column in batch.schema.names:
+                view = chunk.entity_path.removesuffix("/ViewContents")
+                views.setdefault(view, {})[key] = batch.column(column).to_pylist()[0][0]
+    return {v: (d.get("origin", ""), d.get("q", "")) for v, d in views.items()}
+
+
+def test_world_view_shows_a_y_up_map(rrd_file: Path) -> None:
+    """Rerun's 2D view draws scene +y downwards; the static scale at /world (applied because the
+    world view looks from the root) must turn that into a map with +y up and no mirror."""
+    world_views = [
+        o for o, q in _blueprint_views(rrd_file).values() if q == f"/{rerun_log.WORLD}/**"
+    ]
+    assert world_views == ["/"]
+    sx, sy, _ = _static_world_scale(rrd_file)
+    left_of_origin = np.array([0.0, 5.0])  # a tree 5 m to the left of a vehicle heading +x (east)
+    column, row = sx * left_of_origin[0], sy * left_of_origin[1]  # screen: row grows downwards
+    assert row < 0 and column == 0  # drawn above the vehicle, as on a map
+    # World -> (right, up) on screen is the identity: no mirror, counter-clockwise stays so.
+    to_screen_up = np.diag([sx, -sy])
+    np.testing.assert_array_equal(to_screen_up, np.eye(2))
+
+
+def test_radar_views_keep_their_own_origins(rrd_file: Path) -> None:
+    origins = {o for o, _ in _blueprint_views(rrd_file).values()}
+    assert {
+        rerun_log.RADAR_PPI,
+        rerun_log.RADAR_PHASER,
+        rerun_log.CORRELATION_ROTATION,
+        rerun_log.CORRELATION_TRANSLATION,
+        rerun_log.SERIES_PSR,
+    } <= origins
+
+
+def test_images_are_logged_every_n_scans(tmp_path: Path) -> None:
+    path = tmp_path / "sparse.rrd"
+    with make_sink(path, "radarslam_test", "sparse", image_every=3) as sink:
+        assert [sink.wants_images(k) for k in range(7)] == [k % 3 == 0 for k in range(7)]
+    assert not NullSink().wants_images(0)
+    with pytest.raises(ValueError, match="image_every"):
+        RerunSink("radarslam_test", "x", image_every=0)
+
+
+def test_rotation_chart_abscissa_is_in_degrees(rrd_file: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(rrd_file).store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == f"/{rerun_log.CORRELATION_ROTATION}" and not chunk.is_static:
+            abscissa = np.asarray(batch.column("BarChart:abscissa").to_pylist()[0][0]["buffer"])
+            assert abscissa.min() == -90.0 and abscissa.max() < 90.0
+            return
+    raise AssertionError("no rotation correlation logged")
+
+
+def test_xy_map_is_turned_forward_up_like_the_ppi() -> None:
+    from frontend.phaser import XYMap
+
+    grid = XYMap(np.zeros((40, 50)), -2.5, -2.0, 0.1)  # rows: y, columns: x
+    i, j = 7, 31
+    grid.image[i, j] = 1.0
+    view = xy_map_view(grid.image)
+    assert view.shape == (50, 40)
+    row, col = np.unravel_index(np.argmax(view), view.shape)
+    point = np.array([[grid.x_centres()[j], grid.y_centres()[i]]])
+    np.testing.assert_allclose(
+        xy_map_pixels(point, view.shape, PHASER_EXTENT), [[col + 0.5, row + 0.5]]
+    )
+    forward, left = xy_map_pixels(np.array([[2.0, 0.0], [0.0, 1.5]]), view.shape, PHASER_EXTENT)
+    assert forward[1] < view.shape[0] / 2 and left[0] < view.shape[1] / 2  # up, and to the left
+
+
+def test_surface_pixels_point_at_the_centred_surface_peak() -> None:
+    from frontend.translation import centred_surface
+
+    surface = np.zeros((64, 64))
+    surface[5, 64 - 3] = 1.0  # shift dx = 5, dy = -3 cells
+    crop = centred_surface(surface, 10)
+    row, col = np.unravel_index(np.argmax(crop), crop.shape)
+    np.testing.assert_allclose(surface_pixels((5.0, -3.0), crop.shape), [[col + 0.5, row + 0.5]])

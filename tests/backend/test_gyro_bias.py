@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from backend.gyro_bias import GyroBiasParams, GyroBiasTracker
+
+GYRO_VAR = 2e-4**2  # rad^2 over 1 s: 0.002 rad/s per sample at 100 Hz
+RADAR_VAR = 3e-3**2  # rad^2 per pair
+
+
+def feed(tracker, bias_of_t, turn_of_t, n, rng, start=0.0, radar_outliers=()):
+    """n one-second pairs; the gyro reads turn + bias, the radar reads turn (plus outliers)."""
+    checks = []
+    for k in range(n):
+        t0, t1 = start + k, start + k + 1.0
+        turn = turn_of_t(t0)
+        gyro = turn + bias_of_t(t0) + rng.normal(0, np.sqrt(GYRO_VAR))
+        radar = (
+            turn
+            + rng.normal(0, np.sqrt(RADAR_VAR))
+            + (radar_outliers[k] if k < len(radar_outliers) else 0.0)
+        )
+        checks.append(tracker.observe(t0, t1, (gyro, GYRO_VAR), (radar, RADAR_VAR)))
+    return checks
+
+
+def test_converges_to_a_constant_bias():
+    rng = np.random.default_rng(0)
+    tracker = GyroBiasTracker()
+    feed(tracker, lambda t: 2e-3, lambda t: 0.1 * np.sin(t / 10), 200, rng)
+    assert tracker.bias == pytest.approx(2e-3, abs=5e-4)
+    assert tracker.steps == 0
+    assert np.sqrt(tracker.variance) < 1e-3
+
+
+def test_a_step_is_found_within_the_run_and_followed():
+    rng = np.random.default_rng(1)
+    tracker = GyroBiasTracker()
+    bias = lambda t: 0.0 if t < 60 else 0.02  # noqa: E731
+    checks = feed(tracker, bias, lambda t: 0.05, 100, rng)
+    steps = [c for c in checks if c.step is not None]
+    assert len(steps) == 1 and tracker.steps == 1
+    assert 60 < steps[0].t <= 60 + GyroBiasParams().step_run + 1
+    assert steps[0].step == pytest.approx(0.02, abs=3e-3)
+    assert "bias step" in steps[0].detail
+    assert tracker.bias == pytest.approx(0.02, abs=1e-3)
+    # Intervals before the onset keep the old bias; later ones get the new one.
+    assert tracker.bias_at(59.5) == pytest.approx(0.0, abs=1e-3)
+    assert tracker.bias_at(61.0) == pytest.approx(0.02, abs=1e-3)
+    dyaw, var = tracker.compensate(80.0, 81.0, 0.07, GYRO_VAR)
+    assert dyaw == pytest.approx(0.05, abs=1e-3) and var > GYRO_VAR
+
+
+def test_erratic_radar_outliers_are_not_a_step():
+    rng = np.random.default_rng(2)
+    tracker = GyroBiasTracker()
+    feed(tracker, lambda t: 0.0, lambda t: 0.0, 60, rng)
+    outliers = [0.05, -0.04, 0.08, -0.06, 0.03, -0.07]  # a misjudged U-turn
+    checks = feed(
+        tracker, lambda t: 0.0, lambda t: 0.3, 6, rng, start=60.0, radar_outliers=outliers
+    )
+    assert all(c.step is None for c in checks)
+    assert all(c.nis > 10 for c in checks)
+    assert tracker.steps == 0 and abs(tracker.bias) < 1e-3
+
+
+def test_out_of_order_and_empty_intervals_are_ignored():
+    tracker = GyroBiasTracker()
+    assert tracker.observe(1.0, 2.0, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is not None
+    assert tracker.observe(0.5, 1.5, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is None
+    assert tracker.observe(3.0, 3.0, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is None
