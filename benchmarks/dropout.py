@@ -159,17 +159,21 @@ def print_targets(rows: list[dict]) -> None:
 
 
 def print_consistency(rows: list[dict]) -> None:
-    """The EKF's NEES inside its 95 % bounds for >= 90 % of every run."""
-    shares = [r["nees_in_bounds"] for r in rows if r["estimator"] == "ekf"]
-    if not shares:
+    """The EKF's NEES inside its 95 % bounds for >= 90 % of every run, worst seed per scenario."""
+    worst_share: dict[str, float] = {}
+    for r in rows:
+        if r["estimator"] == "ekf":
+            share = float("-inf") if r["nees_in_bounds"] is None else r["nees_in_bounds"]
+            worst_share[r["scenario"]] = min(worst_share.get(r["scenario"], 1.0), share)
+    if not worst_share:
         print("  n/a   EKF NEES (add ekf to --estimators)")
         return
-    low = min(float("-inf") if v is None else v for v in shares)
-    status = "PASS" if low >= NEES_SHARE else "FAIL"
-    print(
-        f"  {status}  EKF NEES inside its 95 % bounds: worst run {100 * low:.0f} % of the time "
-        f"(target >= {100 * NEES_SHARE:.0f} %)"
-    )
+    for scenario, share in worst_share.items():
+        status = "PASS" if share >= NEES_SHARE else "FAIL"
+        print(
+            f"  {status}  {scenario} EKF NEES inside its 95 % bounds {100 * share:.0f} % of the "
+            f"time (target >= {100 * NEES_SHARE:.0f} %)"
+        )
 
 
 def main() -> None:
