@@ -23,9 +23,14 @@ MAX_SCAN_BINS = 4_000_000  # cells per polar scan image: larger scans are logged
 SWEEP_PERIOD = 0.25  # s of data time between the samples of a dropout-sweep recording
 
 
+# Times after 2000-01-01 are UNIX times of a real recording (the simulator starts at 0 s).
+EPOCH_2000 = 946684800.0
+
+
 class SlamLogger:
-    def __init__(self, sink: Sink):
+    def __init__(self, sink: Sink, wall_clock: bool = False):
         self.sink = sink
+        self.wall_clock = wall_clock  # also log the `wall` timeline (real recordings)
         self.views = LandmarkViews(sink)
         self.poses_logged = 0
         self.events_logged = 0
@@ -34,7 +39,7 @@ class SlamLogger:
 
     def after_scan(self, run, scan: PolarScan) -> None:  # run: radarslam.slam.SlamRun
         k = run.scans - 1
-        self.sink.set_time(scan=k, sensor_time=scan.t)
+        self.sink.set_time(scan=k, sensor_time=scan.t, wall=scan.t if self.wall_clock else None)
         self.poses(run)
         truth = run.truth.at(scan.t)
         if truth is not None:

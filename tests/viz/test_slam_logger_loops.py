@@ -29,3 +29,24 @@ def test_each_loop_is_logged_once():
     backend.loops.append(LoopConstraint(0, 9, (2, 4.4, 3.1), np.eye(3)))
     logger._loops(run)
     assert sink.lines == [((0.0, 0.0), (1.0, 4.5)), ((0.0, 0.0), (2.0, 4.4))]
+
+
+class TimeSink(NullSink):
+    def __init__(self):
+        self.times = []
+
+    def set_time(self, scan, sensor_time, wall=None):
+        self.times.append((scan, sensor_time, wall))
+
+
+def test_real_recordings_also_get_the_wall_timeline(monkeypatch):
+    for name in ("poses", "_radar", "_trees", "_loops", "health"):
+        monkeypatch.setattr(SlamLogger, name, lambda self, *args: None)
+    graph = SimpleNamespace(last_update_seconds=0.0)
+    run = SimpleNamespace(
+        scans=1, truth=SimpleNamespace(at=lambda t: None), backend=SimpleNamespace(graph=graph)
+    )
+    real, simulated = TimeSink(), TimeSink()
+    SlamLogger(real, wall_clock=True).after_scan(run, SimpleNamespace(t=1.7e9))
+    SlamLogger(simulated).after_scan(run, SimpleNamespace(t=12.5))
+    assert real.times == [(0, 1.7e9, 1.7e9)] and simulated.times == [(0, 12.5, None)]
