@@ -481,7 +481,8 @@ def run_slam(
     summary = reader.summary()
     check_sensors(summary, cfg.sensors)
     total = next((s.count for s in summary.streams if "PolarScan" in s.kind), 0)
-    logger = SlamLogger(sink or NullSink(), wall_clock=summary.start > EPOCH_2000)
+    faults = summary.extra.get("faults") or []
+    logger = SlamLogger(sink or NullSink(), summary.start > EPOCH_2000, faults)
     with atomic_output(out, force) as folder:
         run = SlamRun(cfg, summary)
         start, partial = time.perf_counter(), False

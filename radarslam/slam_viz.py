@@ -28,9 +28,10 @@ EPOCH_2000 = 946684800.0
 
 
 class SlamLogger:
-    def __init__(self, sink: Sink, wall_clock: bool = False):
+    def __init__(self, sink: Sink, wall_clock: bool = False, faults: Iterable[Mapping] = ()):
         self.sink = sink
         self.wall_clock = wall_clock  # also log the `wall` timeline (real recordings)
+        self.faults = fault_events(faults)  # a simulated bag's fault windows, as text events
         self.views = LandmarkViews(sink)
         self.poses_logged = 0
         self.events_logged = 0
@@ -39,6 +40,7 @@ class SlamLogger:
 
     def after_scan(self, run, scan: PolarScan) -> None:  # run: radarslam.slam.SlamRun
         k = run.scans - 1
+        self._fault_events(k, until=scan.t)
         self.sink.set_time(scan=k, sensor_time=scan.t, wall=scan.t if self.wall_clock else None)
         self.poses(run)
         truth = run.truth.at(scan.t)
@@ -61,6 +63,13 @@ class SlamLogger:
     def finish(self, run) -> None:
         """The poses the end of the run released (the post-processing lag)."""
         self.poses(run)
+        self._fault_events(max(run.scans - 1, 0), until=math.inf)
+
+    def _fault_events(self, k: int, until: float) -> None:
+        while self.faults and self.faults[0][0] <= until:
+            t, text, level = self.faults.pop(0)
+            self.sink.set_time(scan=k, sensor_time=t)
+            self.sink.log_event(text, level)
 
     def gnss(self, east: float, north: float, accepted: bool) -> None:
         self.sink.log_gnss(east, north, accepted)

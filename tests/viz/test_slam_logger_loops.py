@@ -50,3 +50,30 @@ def test_real_recordings_also_get_the_wall_timeline(monkeypatch):
     SlamLogger(real, wall_clock=True).after_scan(run, SimpleNamespace(t=1.7e9))
     SlamLogger(simulated).after_scan(run, SimpleNamespace(t=12.5))
     assert real.times == [(0, 1.7e9, 1.7e9)] and simulated.times == [(0, 12.5, None)]
+
+
+class EventSink(TimeSink):
+    def __init__(self):
+        super().__init__()
+        self.events = []
+
+    def log_event(self, text, level="INFO"):
+        self.events.append((self.times[-1][1], text, level))
+
+
+def test_fault_windows_become_text_events_as_the_run_passes_them(monkeypatch):
+    for name in ("poses", "_radar", "_trees", "_loops", "health"):
+        monkeypatch.setattr(SlamLogger, name, lambda self, *args: None)
+    graph = SimpleNamespace(last_update_seconds=0.0)
+    run = SimpleNamespace(
+        scans=1, truth=SimpleNamespace(at=lambda t: None), backend=SimpleNamespace(graph=graph)
+    )
+    sink = EventSink()
+    logger = SlamLogger(sink, faults=[{"kind": "radar_blackout", "start": 3.0, "end": 8.0}])
+    logger.after_scan(run, SimpleNamespace(t=2.0))
+    assert sink.events == []
+    logger.after_scan(run, SimpleNamespace(t=5.0))
+    assert len(sink.events) == 1 and sink.events[0][0] == 3.0 and sink.events[0][2] == "WARN"
+    assert "radar_blackout starts" in sink.events[0][1]
+    logger.finish(run)
+    assert sink.events[-1][:2] == (8.0, "fault radar_blackout ends")
