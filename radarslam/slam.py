@@ -31,7 +31,7 @@ from radarslam.loops import LoopDetector
 from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
 from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
-from radarslam.slam_viz import EPOCH_2000, SlamLogger
+from radarslam.slam_viz import SlamLogger
 from radarslam.supervision import SupervisionRig
 from radarslam.trajectory import Trajectory2D
 from radarslam.types import (
@@ -482,7 +482,7 @@ def run_slam(
     check_sensors(summary, cfg.sensors)
     total = next((s.count for s in summary.streams if "PolarScan" in s.kind), 0)
     faults = summary.extra.get("faults") or []
-    logger = SlamLogger(sink or NullSink(), summary.start > EPOCH_2000, faults)
+    logger = SlamLogger(sink or NullSink(), faults)
     with atomic_output(out, force) as folder:
         run = SlamRun(cfg, summary)
         start, partial = time.perf_counter(), False

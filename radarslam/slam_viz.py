@@ -23,14 +23,9 @@ MAX_SCAN_BINS = 4_000_000  # cells per polar scan image: larger scans are logged
 SWEEP_PERIOD = 0.25  # s of data time between the samples of a dropout-sweep recording
 
 
-# Times after 2000-01-01 are UNIX times of a real recording (the simulator starts at 0 s).
-EPOCH_2000 = 946684800.0
-
-
 class SlamLogger:
-    def __init__(self, sink: Sink, wall_clock: bool = False, faults: Iterable[Mapping] = ()):
+    def __init__(self, sink: Sink, faults: Iterable[Mapping] = ()):
         self.sink = sink
-        self.wall_clock = wall_clock  # also log the `wall` timeline (real recordings)
         self.faults = fault_events(faults)  # a simulated bag's fault windows, as text events
         self.views = LandmarkViews(sink)
         self.poses_logged = 0
@@ -41,7 +36,7 @@ class SlamLogger:
     def after_scan(self, run, scan: PolarScan) -> None:  # run: radarslam.slam.SlamRun
         k = run.scans - 1
         self._fault_events(k, until=scan.t)
-        self.sink.set_time(scan=k, sensor_time=scan.t, wall=scan.t if self.wall_clock else None)
+        self.sink.set_time(scan=k, sensor_time=scan.t)
         self.poses(run)
         truth = run.truth.at(scan.t)
         if truth is not None:

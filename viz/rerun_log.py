@@ -42,6 +42,9 @@ if TYPE_CHECKING:
 TIMELINE_SCAN = "scan"
 TIMELINE_SENSOR = "sensor_time"
 TIMELINE_WALL = "wall"
+# Sensor times after 2000-01-01 are UNIX times of a real recording (the simulator starts at 0 s):
+# they also go on the `wall` timeline.
+EPOCH_2000 = 946684800.0
 
 # Entity paths.
 WORLD = "world"
@@ -531,6 +534,8 @@ class RerunSink:
         """Set the `scan` and `sensor_time` timelines (and `wall`, UNIX seconds, for real data)."""
         self.recording.set_time(TIMELINE_SCAN, sequence=int(scan))
         self.recording.set_time(TIMELINE_SENSOR, duration=float(sensor_time))
+        if wall is None and sensor_time > EPOCH_2000:
+            wall = sensor_time
         if wall is not None:
             self.recording.set_time(TIMELINE_WALL, timestamp=float(wall))
 

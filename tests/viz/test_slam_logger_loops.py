@@ -36,20 +36,23 @@ class TimeSink(NullSink):
         self.times = []
 
     def set_time(self, scan, sensor_time, wall=None):
-        self.times.append((scan, sensor_time, wall))
+        self.times.append((scan, sensor_time))
 
 
-def test_real_recordings_also_get_the_wall_timeline(monkeypatch):
-    for name in ("poses", "_radar", "_trees", "_loops", "health"):
-        monkeypatch.setattr(SlamLogger, name, lambda self, *args: None)
-    graph = SimpleNamespace(last_update_seconds=0.0)
-    run = SimpleNamespace(
-        scans=1, truth=SimpleNamespace(at=lambda t: None), backend=SimpleNamespace(graph=graph)
-    )
-    real, simulated = TimeSink(), TimeSink()
-    SlamLogger(real, wall_clock=True).after_scan(run, SimpleNamespace(t=1.7e9))
-    SlamLogger(simulated).after_scan(run, SimpleNamespace(t=12.5))
-    assert real.times == [(0, 1.7e9, 1.7e9)] and simulated.times == [(0, 12.5, None)]
+def test_real_recordings_also_get_the_wall_timeline(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from viz.rerun_log import make_sink
+
+    timelines = {}
+    for name, t in (("real", 1.7e9), ("simulated", 12.5)):
+        path = tmp_path / f"{name}.rrd"
+        with make_sink(path) as sink:
+            sink.set_time(0, t)
+            sink.log_ground_truth(0.0, 0.0, 0.0)
+        chunks = RrdReader(path).store().stream().to_chunks()
+        timelines[name] = {n for c in chunks for n in c.timeline_names}
+    assert "wall" in timelines["real"] and "wall" not in timelines["simulated"]
 
 
 class EventSink(TimeSink):
