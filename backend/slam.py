@@ -551,7 +551,9 @@ class RadarSlam:
                 self.counters.loops_rejected += 1
         return closed
 
-    def _loop_consistent(self, loop: LoopConstraint, guess: np.ndarray, pose_cov: np.ndarray):
+    def _loop_consistent(
+        self, loop: LoopConstraint, guess: np.ndarray, pose_cov: np.ndarray
+    ) -> bool:
         """Mahalanobis gate of the loop against the current estimates of its two poses.
 
         Both absolute covariances are added, which bounds their relative one from above: in
@@ -660,7 +662,8 @@ def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _frame_rotation_3(yaw: float) -> np.ndarray:
-    """World (x, y, yaw) to the frame of a pose with this yaw, as a 3x3 rotation."""
+    """The rotation from a pose's frame to the world over (x, y, yaw): R.T C R takes a world
+    covariance C into the pose's frame."""
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
