@@ -108,6 +108,8 @@ class EkfParams:
     # the NEES inside its 95 % bounds from 63-65 % of the time to 97-98 %, and ATE 0.24 -> 0.12 m.
     odometer_scale_sigma: float = 0.03
     odometer_error_time: float = 2.0  # s
+    bias_step_run: int = 2  # radar yaw innovations beyond the gate, one way, that mean a step
+    bias_step_sigma: float = 0.05  # rad/s: how far a gyro bias may have stepped
     initial_position_sigma: float = 10.0  # m
     initial_yaw_sigma: float = 0.2  # rad
     initial_speed_sigma: float = 2.0  # m/s
@@ -410,6 +412,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.params = params if params is not None else EkfParams()
         self.t: float | None = None
         self._odometer_t: float | None = None
+        self._yaw_run: list[bool] = []  # signs of the latest gated-out radar yaw innovations
+        self.bias_steps = 0
         self.x = np.zeros(N_CORE)
         self.P = self.params.initial_covariance()
         self.stats: dict[Sensor, SensorStats] = {s: SensorStats() for s in Sensor}
@@ -736,7 +740,24 @@ class FallbackEkf(ExtendedKalmanFilter):
         z, r = _shift_relative(rel, self._clone.offset, motion)
         h = relative_pose_jacobian(self.x)
         hx = relative_pose_h(self.x)
+        self._check_bias_step(z, hx, h, r)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
+
+    def _check_bias_step(self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray):
+        """Radar yaw innovations beyond the gate, `bias_step_run` in a row and all one way, are a
+        gyro bias step: the bias variance is widened so the filter follows it (its random walk
+        would take hours). Erratic radar outliers (a misjudged U-turn) change sign."""
+        y = wrap(float(z[2] - hx[2]))
+        s = float(h[2] @ self.P @ h[2] + r[2, 2])
+        if y * y <= self._gate(1) * s:
+            self._yaw_run.clear()
+            return
+        self._yaw_run.append(y > 0)
+        run = self._yaw_run[-self.params.bias_step_run :]
+        if len(run) == self.params.bias_step_run and len(set(run)) == 1:
+            self.P[IB, IB] += self.params.bias_step_sigma**2
+            self._yaw_run.clear()
+            self.bias_steps += 1
 
     def _landmark_update(
         self,

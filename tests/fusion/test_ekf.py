@@ -581,3 +581,19 @@ def test_odometer_variance_carries_correlated_error_at_any_rate():
     assert 50.0 / (fast[2] - 0.02**2) == pytest.approx(10.0 / (slow[2] - 0.02**2))
     standing = FallbackEkf(p)._odometer_variance(OdometerSample(0.0, 0.0, 0.0, 0.02))
     assert standing == pytest.approx(0.02**2)
+
+
+def test_a_gyro_bias_step_against_the_radar_widens_the_bias_and_is_followed():
+    ekf = straight_filter()
+    step = 0.05  # rad/s of bias from t = 0: far beyond the filter's bias sigma of 0.01
+    ekf.clone(0.0)
+    cov = np.diag([1e-4, 1e-4, 1e-6])
+    for k in range(1, 41):
+        t0, t1 = 0.25 * (k - 1), 0.25 * k
+        for t in np.arange(t0 + 0.01, t1 + 1e-9, 0.01):
+            ekf.process_gyro(GyroSample(float(t), step, 0.002))
+            ekf.process_odometer(OdometerSample(float(t), SPEED * t, SPEED, 0.02))
+        ekf.update_relative(RelativePose(t0, t1, SPEED * 0.25, 0.0, 0.0, cov, 20.0))
+    assert ekf.bias_steps >= 1
+    assert ekf.bias == pytest.approx(step, abs=0.005)
+    assert abs(ekf.pose().yaw) < 0.02
