@@ -33,7 +33,6 @@ from radarslam.types import (
     PhaserSweep,
     PolarScan,
     PoseEstimate,
-    PowerEncoding,
     SceneTruth,
 )
 from viz.rerun_log import POLAR_DYNAMIC_RANGE_DB, NullSink, Sink, to_u8
@@ -172,7 +171,7 @@ class PpiView:
     def image(self, scan: PolarScan) -> np.ndarray:
         corner = math.sqrt(2.0) * self.extent
         n = int(np.clip((corner - scan.range_offset) / scan.range_resolution + 2, 2, scan.n_bins))
-        db = _db_bins(scan, n)
+        db = scan.power_db(n)
         peak = float(np.max(db))
         self.n_rays = self.n_rays or len(scan.azimuths)
         slots = np.round(scan.azimuths * (self.n_rays / math.tau)).astype(int) % self.n_rays
@@ -181,16 +180,6 @@ class PpiView:
         grid = np.arange(self.n_rays) * (math.tau / self.n_rays)
         image = self.cache.get(grid, n, scan.range_resolution, scan.range_offset)(polar)
         return to_u8(image, peak - POLAR_DYNAMIC_RANGE_DB, peak)
-
-
-def _db_bins(scan: PolarScan, n: int) -> np.ndarray:
-    """dB power of the first n range bins."""
-    assert scan.power is not None
-    power = scan.power[:, :n]
-    if scan.encoding is PowerEncoding.DB_U8:
-        lo, hi = scan.db_range
-        return lo + power.astype(np.float32) * np.float32((hi - lo) / 255.0)
-    return (10.0 * np.log10(np.maximum(power, 1e-12))).astype(np.float32)
 
 
 class LandmarkViews:

@@ -95,13 +95,15 @@ class PolarScan:
         """Range of each power bin centre in metres."""
         return self.range_offset + self.range_resolution * np.arange(self.n_bins)
 
-    def power_db(self) -> np.ndarray:
-        """Power in dB as float32, whatever the storage encoding."""
+    def power_db(self, n_bins: int | None = None) -> np.ndarray:
+        """Power in dB as float32, whatever the storage encoding (the first `n_bins` bins only,
+        if given: a display needs only the near ones)."""
         assert self.power is not None
+        power = self.power if n_bins is None else self.power[:, :n_bins]
         if self.encoding is PowerEncoding.DB_U8:
             lo, hi = self.db_range
-            return (lo + self.power.astype(np.float32) * ((hi - lo) / 255.0)).astype(np.float32)
-        return (10.0 * np.log10(np.maximum(self.power, 1e-12))).astype(np.float32)
+            return (lo + power.astype(np.float32) * ((hi - lo) / 255.0)).astype(np.float32)
+        return (10.0 * np.log10(np.maximum(power, 1e-12))).astype(np.float32)
 
 
 @dataclass
