@@ -8,6 +8,11 @@ import numpy as np
 
 EPS = 1e-12
 PSR_EXCLUDE = 2  # bins around the peak left out of the side-lobe statistics
+# Added to every frequency's |A B*| before normalising, as a fraction of the mean |A B*|. Pure
+# phase correlation gives the empty frequencies of a map (its smooth far range, the band edges)
+# full weight although they hold only noise: that made the estimates jump with last-bit changes
+# of the maps (a 1e-5 relative perturbation moved rotations by 1e-3 rad), and doubled their error.
+WHITENING_FLOOR = 0.1
 
 
 @dataclass(frozen=True)
@@ -18,10 +23,14 @@ class Peak:
     surface: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
-def normalised_cross_power(a_hat: np.ndarray, b_hat: np.ndarray) -> np.ndarray:
-    """A B* / |A B*|: only the phase of each frequency is kept."""
+def normalised_cross_power(
+    a_hat: np.ndarray, b_hat: np.ndarray, floor: float = WHITENING_FLOOR
+) -> np.ndarray:
+    """A B* / (|A B*| + floor mean|A B*|): the phase of the strong frequencies, with weak ones
+    weighted by their magnitude (floor 0 is plain phase correlation)."""
     cross = a_hat * np.conj(b_hat)
-    return cross / (np.abs(cross) + EPS)
+    magnitude = np.abs(cross)
+    return cross / (magnitude + (floor * float(magnitude.mean()) + EPS))
 
 
 def parabolic_offset(left: float, centre: float, right: float) -> float:
