@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-PIXEL_BLOCK = 16384  # pixels per de-skew block: its float64 temporaries stay in cache
+PIXEL_BLOCK = 16384  # pixels per de-skew block: its temporaries stay in cache
 
 
 @dataclass(frozen=True)
@@ -142,14 +142,12 @@ class DeskewingResampler:
 
     With a constant velocity (vx, vy, yaw rate w) in the sensor frame, the sensor at ray time t_i
     sits at (v dt, w dt) relative to the reference, dt = t_i - t_ref; a map pixel q (reference
-    frame) is seen by its ray at R(-w dt)(q - v dt) ~ q - v dt - w dt J q. The displacement is
-    applied to each pixel's cached polar position to first order, then the polar data are sampled
-    bilinearly. An extra `rotation` phi draws every point at R(phi) q, as de-rotation by phi does.
-
-    The pixel times (np.interp) and the bilinear sampling (map_coordinates, order 1, grid-wrap)
-    are cached-index gathers doing those calls' float64 operations in their order, over blocks
-    of pixels that stay in cache: the maps are bit for bit the same. That matters: the odometry
-    downstream is chaotic enough that a rounding change can move a run's ATE several-fold.
+    frame) is seen by its ray at R(-w dt)(q - v dt) ~ q - v dt - w dt J q. To first order that
+    moves the pixel's polar position by dt times a velocity-weighted sum of per-pixel
+    coefficients, cached per azimuth set; the polar data are then sampled bilinearly
+    (map_coordinates order 1, grid-wrap in azimuth, 0 off the bins). An extra `rotation` phi draws
+    every point at R(phi) q, as de-rotation by phi does. All in float32, over blocks of pixels that
+    stay in cache.
     """
 
     def __init__(self, grid: CartesianGrid, max_range: float):
@@ -159,26 +157,29 @@ class DeskewingResampler:
         self.inside = (r <= max_range) & (r > 0)  # the centre has no direction: always 0
         x32 = x.ravel()[self.inside].astype(np.float32)
         y32 = y.ravel()[self.inside].astype(np.float32)
-        r32 = np.hypot(x32, y32)
+        self.x, self.y = x32, y32
+        self.r0 = np.hypot(x32, y32)
         self.a0 = np.arctan2(y32, x32)
-        # float64 copies of the float32 geometry: the same values, without a cast per operation.
-        self.x, self.y, self.r0 = x32.astype(float), y32.astype(float), r32.astype(float)
-        self._r0_32 = r32
+        # r = r0 - dt (vx cos a0 + vy sin a0)
+        self.range_per_vx, self.range_per_vy = -x32 / self.r0, -y32 / self.r0
         self._key: bytes | None = None
 
     def _azimuth_geometry(self, azimuths: np.ndarray) -> None:
         """Per azimuth set: each pixel's sorted-ray position, where its time is read (ray and
-        fraction, as np.interp over positions 0..n clamps them) and its position scale."""
+        fraction, as np.interp over positions 0..n clamps them) and how motion moves it."""
         key = np.asarray(azimuths, dtype=float).tobytes()
         if key == self._key:
             return
         self.order, pos, spacing = _sorted_ray_position(azimuths, self.a0)
-        pos0 = pos.astype(np.float32)
-        self.pos0 = pos0.astype(float)
-        self.pos_scale = (self._r0_32**2 * spacing.astype(np.float32)).astype(float)
+        self.pos0 = pos.astype(np.float32)
+        spacing = spacing.astype(np.float32)
+        # pos = pos0 + dt (vx y - vy x - w r0^2) / (r0^2 spacing)
+        scale = 1.0 / (self.r0**2 * spacing)
+        self.pos_per_vx, self.pos_per_vy = self.y * scale, -self.x * scale
+        self.pos_per_w = -1.0 / spacing
         clamped = np.clip(self.pos0, 0.0, len(azimuths))
         self.time_ray = np.floor(clamped).astype(np.intp)
-        self.time_fraction = clamped - self.time_ray
+        self.time_fraction = clamped - self.time_ray.astype(np.float32)
         # The rays in sorted order, with the last one before them and the first after them.
         self.table_rows = np.concatenate([self.order[-1:], self.order, self.order[:1]])
         self._key = key
@@ -207,40 +208,36 @@ class DeskewingResampler:
             )
         self._azimuth_geometry(azimuths)
         taps = _bilinear_taps(polar[self.table_rows])
-        times = np.append(dt_ray[self.order], dt_ray[self.order[0]]).astype(float)
-        slope = np.append(np.diff(times), 0.0)  # position n reads times[n] exactly
+        times = np.append(dt_ray[self.order], dt_ray[self.order[0]])
+        slope = np.append(np.diff(times), np.float32(0.0))  # position n reads times[n] exactly
+        motion = tuple(float(v) for v in velocity)
         sampled = np.empty(len(self.x), np.float32)
         for block in range(0, len(self.x), PIXEL_BLOCK):
             part = slice(block, block + PIXEL_BLOCK)
-            pos, f = self._polar_position(part, times, slope, velocity)
-            f -= range_offset
-            f /= range_resolution
-            sampled[part] = _bilinear(taps, polar.shape, pos, f)
+            pos, r = self._polar_position(part, times, slope, motion)
+            r -= range_offset
+            r /= range_resolution
+            sampled[part] = _bilinear(taps, polar.shape, pos, r)
         image = np.zeros(self.grid.n_pixels**2, np.float32)
         image[self.inside] = sampled
         return image.reshape(self.grid.n_pixels, self.grid.n_pixels)
 
     def _polar_position(self, part: slice, times: np.ndarray, slope: np.ndarray, velocity):
-        """(sorted-ray position, range) of the pixels in `part` with the motion applied: the
-        original expressions, evaluated in place."""
+        """(sorted-ray position, range in m) of the pixels in `part` with the motion applied."""
         ray = self.time_ray[part]
         dt = slope[ray]  # np.interp(pos0, 0..n, times): slope * (x - j) + times[j]
         dt *= self.time_fraction[part]
         dt += times[ray]
-        x, y, r0 = self.x[part], self.y[part], self.r0[part]
         vx, vy, w = velocity
-        wdt = w * dt
-        dx, dy, tmp = -vx * dt, -vy * dt, wdt * y
-        dx += tmp  # dx = -vx dt + w dt y
-        dy -= np.multiply(wdt, x, out=tmp)  # dy = -vy dt - w dt x
-        pos = x * dy
-        pos -= np.multiply(y, dx, out=tmp)
-        pos /= self.pos_scale[part]
-        pos += self.pos0[part]  # pos0 + (x dy - y dx) / (r0^2 spacing)
-        r = x * dx
-        r += np.multiply(y, dy, out=tmp)
-        r /= r0
-        r += r0  # r0 + (x dx + y dy) / r0
+        pos = self.pos_per_vx[part] * vx
+        pos += self.pos_per_vy[part] * vy
+        pos += self.pos_per_w[part] * w
+        pos *= dt
+        pos += self.pos0[part]
+        r = self.range_per_vx[part] * vx
+        r += self.range_per_vy[part] * vy
+        r *= dt
+        r += self.r0[part]
         return pos, r
 
 
@@ -252,23 +249,23 @@ def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndar
 
 
 def _bilinear_taps(rows: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Flat float64 views of the four bilinear neighbours (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    """Flat float32 views of the four bilinear neighbours (i, j), (i, j+1), (i+1, j), (i+1, j+1)
     of the rows (the sorted rays with the last before them and the first after), one spare bin
     each (map_coordinates reads past the last bin with weight 0)."""
     n_rows, n_bins = rows.shape
-    table = np.zeros((n_rows, n_bins + 1))
+    table = np.zeros((n_rows, n_bins + 1), np.float32)
     table[:, :n_bins] = rows
     flat, stride = table.ravel(), n_bins + 1
     return flat, flat[1:], flat[stride:], flat[stride + 1 :]
 
 
 def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> np.ndarray:
-    """map_coordinates(polar, [pos, f], order=1, mode="grid-wrap"), masked to 0 off the bins:
-    the same float64 operations, in their order."""
+    """map_coordinates(polar, [pos, f], order=1, mode="grid-wrap"), masked to 0 off the bins."""
     n, n_bins = shape
     ok = f >= 0
     ok &= f <= n_bins - 1
-    pos, f = np.where(ok, pos, 0.0), np.where(ok, f, 0.0)  # safe indices off the bins
+    pos[~ok] = 0.0  # safe indices off the bins
+    f[~ok] = 0.0
     # grid-wrap of the position into (-1, n), on the few pixels outside [0, n - 1].
     low = pos < 0
     pos[low] += n * (np.trunc((-1 - pos[low]) / n) + 1)
@@ -276,18 +273,19 @@ def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> n
     pos[high] -= n * np.trunc(pos[high] / n)
     row, col = np.floor(pos), np.floor(f)
     t_row, t_col = pos - row, f - col
-    s_row, s_col = 1.0 - t_row, 1.0 - t_col
     row += 1  # taps row 0 is the last ray, for row -1
     row *= n_bins + 1
     row += col
     k = row.astype(np.intp)  # exact: small integers
-    value = taps[0][k]
-    value *= s_row
-    value *= s_col
-    for tap, a, b in ((taps[1], s_row, t_col), (taps[2], t_row, s_col), (taps[3], t_row, t_col)):
-        term = tap[k]
-        term *= a
-        term *= b
-        value += term
-    value += 0.0  # map_coordinates sums from +0.0: an all -0.0 neighbourhood gives +0.0
-    return np.where(ok, value.astype(np.float32), 0.0)
+    # Two linear blends along range, then one across the rays.
+    near = taps[1][k] - taps[0][k]
+    near *= t_col
+    near += taps[0][k]
+    far = taps[3][k] - taps[2][k]
+    far *= t_col
+    far += taps[2][k]
+    far -= near
+    far *= t_row
+    far += near
+    far[~ok] = 0.0
+    return far
