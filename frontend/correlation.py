@@ -71,27 +71,42 @@ def peak_to_sidelobe(surface: np.ndarray, index: tuple) -> float:
     return float((surface[index] - np.mean(side)) / spread)
 
 
-def upsampled_correlation(cross: np.ndarray, centre: np.ndarray, factor: int) -> np.ndarray:
-    """Inverse DFT of `cross` evaluated on a grid of step 1/factor within +-1 bin of `centre`.
+def upsampled_correlation(
+    cross: np.ndarray, centre: np.ndarray, factor: int, span: float = 1.0
+) -> np.ndarray:
+    """Inverse DFT of `cross` evaluated on a grid of step 1/factor within +-span bins of `centre`.
 
     This is the matrix-product DFT refinement of Guizar-Sicairos et al. (also used by skimage).
     """
-    offsets = np.arange(-factor, factor + 1) / factor
+    half = round(span * factor)
     out = cross
     for axis, n in enumerate(cross.shape):
         k = np.fft.fftfreq(n) * n
-        kernel = np.exp(2j * np.pi * np.outer(centre[axis] + offsets, k) / n)
+        # Rows exp(2 pi i (centre + j / factor) k / n), j = -half..half, as running products
+        # of the first row and the step: a complex exponential per column, not per entry.
+        first, step = np.exp(
+            2j * np.pi * np.outer([centre[axis] - half / factor, 1 / factor], k) / n
+        )
+        kernel = np.empty((2 * half + 1, n), complex)
+        kernel[0], kernel[1:] = first, step
+        kernel = np.cumprod(kernel, axis=0)
         out = np.tensordot(kernel, out, axes=([1], [axis]))
         out = np.moveaxis(out, 0, axis)
     return out.real
 
 
 def refine(cross: np.ndarray, coarse: Peak, factor: int) -> Peak:
-    """Sub-bin shift from the upsampled correlation around the coarse peak."""
+    """Sub-bin shift from the upsampled correlation around the coarse peak: first on a grid of
+    about 1/sqrt(factor) bin over +-1 bin, then of 1/factor around that maximum (a fraction of
+    the DFT evaluations of one fine grid over +-1 bin)."""
     centre = np.round(coarse.shift)
-    fine = upsampled_correlation(cross, centre, factor)
-    best = np.array(np.unravel_index(int(np.argmax(fine)), fine.shape))
-    return Peak(centre + (best - factor) / factor, coarse.psr, coarse.surface)
+    span = 1.0
+    for step in (max(round(np.sqrt(factor)), 1), factor):
+        fine = upsampled_correlation(cross, centre, step, span)
+        best = np.array(np.unravel_index(int(np.argmax(fine)), fine.shape))
+        centre = centre + (best - (fine.shape[0] - 1) // 2) / step
+        span = 1.0 / step
+    return Peak(centre, coarse.psr, coarse.surface)
 
 
 def phase_correlate_axis(a: np.ndarray, b: np.ndarray, axis: int = -1, upsample: int = 100) -> Peak:
