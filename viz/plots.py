@@ -49,12 +49,16 @@ def _modes_path(ax, xy: np.ndarray, modes: Sequence[str]) -> None:
     if not len(modes):
         ax.plot(*xy.T, c="tab:blue", lw=1.2, label="estimate")
         return
+    if len(xy) < 2:
+        return
     labelled: set[str] = set()
-    for k in range(1, len(xy)):
-        mode = modes[k]
+    # One line per run of a mode (a line per segment made this figure take seconds).
+    changes = [k for k in range(2, len(xy)) if modes[k] != modes[k - 1]]
+    for start, end in zip([1, *changes], [*changes, len(xy)], strict=True):
+        mode = modes[start]
         label = None if mode in labelled else f"estimate ({mode})"
         labelled.add(mode)
-        ax.plot(*xy[k - 1 : k + 1].T, c=MODE_COLOURS.get(mode, "0.5"), lw=1.4, label=label)
+        ax.plot(*xy[start - 1 : end].T, c=MODE_COLOURS.get(mode, "0.5"), lw=1.4, label=label)
 
 
 def error_figure(
