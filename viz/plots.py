@@ -12,12 +12,11 @@ MODE_COLOURS = {"GRAPH": "tab:blue", "EKF": "tab:orange", "DEAD_RECKONING": "tab
 
 
 def _figure(rows: int = 1, cols: int = 1, size=(8.0, 6.0)):
-    import matplotlib
+    """A figure and its axes grid, without pyplot (whose import costs about a second)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt, *plt.subplots(rows, cols, figsize=size, squeeze=False)
+    fig = Figure(figsize=size)
+    return fig, fig.subplots(rows, cols, squeeze=False)
 
 
 def trajectory_figure(
@@ -29,7 +28,7 @@ def trajectory_figure(
     modes: Sequence[str] = (),
 ) -> Path:
     """Estimated path [n, 2] (coloured by supervisor mode) over the truth and the tree maps."""
-    plt, fig, axes = _figure()
+    fig, axes = _figure()
     ax = axes[0, 0]
     if true_trees is not None and len(true_trees):
         ax.scatter(*true_trees.T, s=6, c="0.75", label="true trees")
@@ -42,7 +41,7 @@ def trajectory_figure(
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.legend(loc="best", fontsize=8)
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
 def _modes_path(ax, xy: np.ndarray, modes: Sequence[str]) -> None:
@@ -67,7 +66,7 @@ def error_figure(
     windows: Sequence[tuple[float, float, str]] = (),
 ) -> Path:
     """Position error against time per estimator, fault windows shaded."""
-    plt, fig, axes = _figure(size=(9.0, 4.5))
+    fig, axes = _figure(size=(9.0, 4.5))
     ax = axes[0, 0]
     for start, end, label in windows:
         ax.axvspan(start, end, color="0.9")
@@ -78,12 +77,12 @@ def error_figure(
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (m)")
     ax.legend(loc="upper left", fontsize=8)
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
 def histogram_figure(path: Path, errors: np.ndarray) -> Path:
     """The paper's per-pair error histograms: phi (deg), dx and dy (m); errors [n, 3]."""
-    plt, fig, axes = _figure(1, 3, size=(11.0, 3.5))
+    fig, axes = _figure(1, 3, size=(11.0, 3.5))
     names = ("phi (deg)", "dx (m)", "dy (m)")
     values = (np.degrees(errors[:, 2]), errors[:, 0], errors[:, 1])
     for ax, name, v in zip(axes[0], names, values, strict=True):
@@ -91,11 +90,10 @@ def histogram_figure(path: Path, errors: np.ndarray) -> Path:
         ax.hist(v, bins=50, range=(lo, hi) if hi > lo else None, color="tab:blue")
         iqr = np.subtract(*np.percentile(v, [75, 25])) if len(v) else 0.0
         ax.set_title(f"{name}: median {np.median(v):.3g}, iqr {iqr:.3g}", fontsize=9)
-    return _save(plt, fig, path)
+    return _save(fig, path)
 
 
-def _save(plt, fig, path: Path) -> Path:
+def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
