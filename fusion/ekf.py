@@ -412,7 +412,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.params = params if params is not None else EkfParams()
         self.t: float | None = None
         self._odometer_t: float | None = None
-        self._yaw_run: list[bool] = []  # signs of the latest gated-out radar yaw innovations
+        self._yaw_run: list[float] = []  # the latest gated-out radar yaw innovations (rad)
         self.bias_steps = 0
         self.x = np.zeros(N_CORE)
         self.P = self.params.initial_covariance()
@@ -746,16 +746,21 @@ class FallbackEkf(ExtendedKalmanFilter):
     def _check_bias_step(self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray):
         """Radar yaw innovations beyond the gate, `bias_step_run` in a row and all one way, are a
         gyro bias step: the bias variance is widened so the filter follows it (its random walk
-        would take hours). Erratic radar outliers (a misjudged U-turn) change sign."""
+        would take hours). Erratic radar outliers (a misjudged U-turn) change sign.
+
+        The heading the wrong bias turned before the step was seen is about the sum of those
+        innovations, and no relative update takes it back: it goes into the yaw variance, so the
+        filter owns up to it until GNSS or landmarks correct the heading."""
         y = wrap(float(z[2] - hx[2]))
         s = float(h[2] @ self.P @ h[2] + r[2, 2])
         if y * y <= self._gate(1) * s:
             self._yaw_run.clear()
             return
-        self._yaw_run.append(y > 0)
+        self._yaw_run.append(y)
         run = self._yaw_run[-self.params.bias_step_run :]
-        if len(run) == self.params.bias_step_run and len(set(run)) == 1:
+        if len(run) == self.params.bias_step_run and len({v > 0 for v in run}) == 1:
             self.P[IB, IB] += self.params.bias_step_sigma**2
+            self.P[IYAW, IYAW] += sum(run) ** 2
             self._yaw_run.clear()
             self.bias_steps += 1
 

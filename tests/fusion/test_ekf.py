@@ -585,15 +585,22 @@ def test_odometer_variance_carries_correlated_error_at_any_rate():
 
 def test_a_gyro_bias_step_against_the_radar_widens_the_bias_and_is_followed():
     ekf = straight_filter()
+    ekf.P[2, 2] = 0.005**2  # a heading held well, as GNSS and the radar keep it
     step = 0.05  # rad/s of bias from t = 0: far beyond the filter's bias sigma of 0.01
     ekf.clone(0.0)
     cov = np.diag([1e-4, 1e-4, 1e-6])
+    yaw_at_detection = None
     for k in range(1, 41):
         t0, t1 = 0.25 * (k - 1), 0.25 * k
         for t in np.arange(t0 + 0.01, t1 + 1e-9, 0.01):
             ekf.process_gyro(GyroSample(float(t), step, 0.002))
             ekf.process_odometer(OdometerSample(float(t), SPEED * t, SPEED, 0.02))
         ekf.update_relative(RelativePose(t0, t1, SPEED * 0.25, 0.0, 0.0, cov, 20.0))
+        if ekf.bias_steps and yaw_at_detection is None:
+            yaw_at_detection = ekf.pose()
     assert ekf.bias_steps >= 1
+    # The heading turned before the step was seen (the truth is 0) is owned up to: within 3 sigma.
+    assert yaw_at_detection is not None and abs(yaw_at_detection.yaw) > 0.01
+    assert abs(yaw_at_detection.yaw) < 3.0 * np.sqrt(yaw_at_detection.covariance[2, 2])
     assert ekf.bias == pytest.approx(step, abs=0.005)
     assert abs(ekf.pose().yaw) < 0.02
