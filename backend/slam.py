@@ -36,6 +36,8 @@ from radarslam.types import (
     OdometerSample,
     PoseEstimate,
     RelativePose,
+    between,
+    compose,
     wrap_angle,
 )
 
@@ -641,24 +643,6 @@ def nearest(trees: LandmarkObservations, n: int) -> LandmarkObservations:
     return LandmarkObservations(
         trees.t, trees.bearing[keep], trees.range[keep], trees.covariance[keep]
     )
-
-
-def compose(pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.array(
-        [
-            pose[0] + c * delta[0] - s * delta[1],
-            pose[1] + s * delta[0] + c * delta[1],
-            float(wrap_angle(pose[2] + delta[2])),
-        ]
-    )
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pose b in the frame of pose a, both (x, y, yaw)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2])])
 
 
 def _frame_rotation_3(yaw: float) -> np.ndarray:

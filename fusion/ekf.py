@@ -50,6 +50,10 @@ from radarslam.types import (
     OdometerSample,
     PoseEstimate,
     RelativePose,
+    between,
+    compose,
+    inverse,
+    wrap,
 )
 
 # state layout
@@ -166,46 +170,9 @@ class SensorStats:
 # SE(2) helpers on (x, y, yaw) arrays
 
 
-def wrap(angle: float) -> float:
-    """Scalar wrap to (-pi, pi] (radarslam.types.wrap_angle without its array overhead)."""
-    wrapped = math.remainder(angle, TWO_PI)
-    return math.pi if wrapped == -math.pi else wrapped
-
-
 def _rot(yaw: float) -> np.ndarray:
     c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s], [s, c]])
-
-
-# On plain floats: numpy scalar arithmetic gives the same values, a few times slower.
-
-
-def _xyt(pose: np.ndarray) -> list[float]:
-    return np.asarray(pose, dtype=float)[:3].tolist()
-
-
-def _compose(a: list[float], b: list[float]) -> list[float]:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])]
-
-
-def _inverse(a: list[float]) -> list[float]:
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return [-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap(-a[2])]
-
-
-def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a ∘ b: pose b given in the frame of a, expressed in a's parent frame."""
-    return np.array(_compose(_xyt(a), _xyt(b)))
-
-
-def inverse(a: np.ndarray) -> np.ndarray:
-    return np.array(_inverse(_xyt(a)))
-
-
-def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a^-1 ∘ b: pose b in the frame of a."""
-    return np.array(_compose(_inverse(_xyt(a)), _xyt(b)))
 
 
 def compose_jacobians(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

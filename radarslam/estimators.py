@@ -26,7 +26,6 @@ from typing import Protocol
 import numpy as np
 from scipy.stats import chi2
 
-from backend.slam import compose
 from fusion.ekf import FallbackEkf, pose_nees
 from radarslam.config import SlamConfig
 from radarslam.datasets import open_dataset
@@ -40,6 +39,7 @@ from radarslam.types import (
     OdometerSample,
     PolarScan,
     PoseEstimate,
+    compose,
 )
 
 ESTIMATORS = ("supervised", "graph", "ekf", "radar_odometry", "dead_reckoning")

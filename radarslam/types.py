@@ -6,6 +6,7 @@ float seconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 
@@ -16,6 +17,44 @@ def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
     """Wrap angles to (-pi, pi]."""
     wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+# SE(2) poses (x, y, yaw). The arithmetic runs on plain floats: numpy scalar arithmetic gives the
+# same values a few times slower, and the filters call these tens of thousands of times a run.
+
+
+def wrap(angle: float) -> float:
+    """Scalar wrap to (-pi, pi] (`wrap_angle` without its array overhead)."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def _xyt(pose) -> list[float]:
+    return np.asarray(pose, dtype=float)[:3].tolist()
+
+
+def _compose(a: list[float], b: list[float]) -> list[float]:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return [a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])]
+
+
+def _inverse(a: list[float]) -> list[float]:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return [-c * a[0] - s * a[1], s * a[0] - c * a[1], wrap(-a[2])]
+
+
+def compose(a, b) -> np.ndarray:
+    """a ∘ b: pose b given in the frame of a, expressed in a's parent frame."""
+    return np.array(_compose(_xyt(a), _xyt(b)))
+
+
+def inverse(a) -> np.ndarray:
+    return np.array(_inverse(_xyt(a)))
+
+
+def between(a, b) -> np.ndarray:
+    """a^-1 ∘ b: pose b in the frame of a."""
+    return np.array(_compose(_inverse(_xyt(a)), _xyt(b)))
 
 
 class Window(StrEnum):

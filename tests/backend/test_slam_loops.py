@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from backend.slam import BackendParams, LoopConstraint, RadarSlam, between
-from radarslam.types import RelativePose
+from backend.slam import BackendParams, LoopConstraint, RadarSlam
+from radarslam.types import RelativePose, between
 
 STEPS = 40  # keyframes round a circle of 40 m circumference
 YAW_ERROR = 0.006  # rad per step of radar yaw error: about 14 degrees of drift round the loop

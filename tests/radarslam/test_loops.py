@@ -5,13 +5,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from backend.slam import between
 from frontend.rotation import RotationMethod
 from radarslam.config import LoopClosureConfig
 from radarslam.loops import LoopDetector, compact
 from radarslam.odometry import params_for
 from radarslam.slam_report import loop_precision
 from radarslam.trajectory import Trajectory2D
+from radarslam.types import between
 from tests.backend.test_place_recognition import render, scatterers
 
 PLACE = (0.0, 0.0, 0.3)
