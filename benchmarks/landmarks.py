@@ -72,20 +72,25 @@ def accuracy(quick: bool) -> None:
         )
 
 
-def best_of(fn, repeats: int) -> float:
+def timings_ms(fn, repeats: int) -> tuple[float, float]:
+    """(best, median) wall time of `repeats` calls: the best is the least disturbed by other work
+    on the machine."""
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+    return 1e3 * float(np.min(times)), 1e3 * float(np.median(times))
 
 
 def speed() -> None:
     x = np.random.default_rng(0).exponential(1.0, (400, 3768)).astype(np.float32)
     for edges in ("skip", "pad"):
-        ms = best_of(lambda edges=edges: ca_cfar(x, 20, 60, 1.0, axis=1, edges=edges), 20)
-        print(f"CA-CFAR 400 x 3768 float32, edges={edges}: {ms:.1f} ms (target <= 10)")
+        best, median = timings_ms(lambda e=edges: ca_cfar(x, 20, 60, 1.0, axis=1, edges=e), 20)
+        print(
+            f"CA-CFAR 400 x 3768 float32, edges={edges}: best {best:.1f} ms, "
+            f"median {median:.1f} ms of 20 (target <= 10)"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"
         cfg = SimulationConfig(
@@ -96,10 +101,10 @@ def speed() -> None:
         scans = [r for r in open_dataset(bag).records() if isinstance(r, PolarScan)]
     params = landmark_params_for(scans[0])
     velocity = (1.5, 0.0, 0.0)
-    per_scan = [best_of(lambda s=s: extract_landmarks(s, params, velocity), 3) for s in scans]
+    per_scan = [timings_ms(lambda s=s: extract_landmarks(s, params, velocity), 3)[0] for s in scans]
     print(
-        f"landmarks per Navtech orchard scan: {np.median(per_scan):.1f} ms median, "
-        f"{np.max(per_scan):.1f} ms max over {len(scans)} scans (target <= 20)"
+        f"landmarks per Navtech orchard scan (best of 3 each): {np.median(per_scan):.1f} ms "
+        f"median, {np.max(per_scan):.1f} ms max over {len(scans)} scans (target <= 20)"
     )
 
 

@@ -16,7 +16,9 @@ runs, the array is extended on each side by K = Ng + Nr cells holding the mean o
 (respectively last K) cells, so every original cell has a full window; the pad cells themselves are
 never reported.
 
-Every detector is O(N) (cumulative sums in float64) except OS-CFAR, which partitions each window.
+Every detector is O(N) except OS-CFAR, which partitions each window: one running mean of Nr cells
+(scipy's `uniform_filter1d`, accumulated in double precision) gives both side means. Float32 input
+keeps float32 arithmetic in `ca_cfar` (the data's own precision; half the memory traffic).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from enum import StrEnum
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.ndimage import uniform_filter1d
 
 # UC SmartFarm defaults for the phased-array range profiles (min-max normalised per steering
 # angle, so the bias is in units of the profile's dynamic range).
@@ -75,25 +78,37 @@ def _check_window(n_guard: int, n_ref: int) -> None:
 
 
 def extend_with_means(x: np.ndarray, width: int, axis: int = -1) -> np.ndarray:
-    """Pad `width` cells on each side of `axis` with the mean of the `width` border cells."""
-    x = np.moveaxis(np.asarray(x, dtype=np.float64), axis, -1)
-    head = np.mean(x[..., :width], axis=-1, keepdims=True)
-    tail = np.mean(x[..., -width:], axis=-1, keepdims=True)
+    """Pad `width` cells on each side of `axis` with the mean of the `width` border cells.
+
+    Float32 stays float32 (the means are taken in float64); anything else becomes float64."""
+    x = np.moveaxis(np.asarray(x), axis, -1)
+    dtype = np.dtype(_work_dtype(x))
+    head = np.mean(x[..., :width], axis=-1, keepdims=True, dtype=np.float64).astype(dtype)
+    tail = np.mean(x[..., -width:], axis=-1, keepdims=True, dtype=np.float64).astype(dtype)
     shape = (*x.shape[:-1], width)
-    out = np.concatenate([np.broadcast_to(head, shape), x, np.broadcast_to(tail, shape)], axis=-1)
+    body = x.astype(dtype, copy=False)
+    out = np.concatenate([np.broadcast_to(head, shape), body, np.broadcast_to(tail, shape)], -1)
     return np.moveaxis(out, -1, axis)
 
 
-def _side_sums(x: np.ndarray, n_guard: int, n_ref: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sums of the lower and upper reference cells of every cell with a full window (last axis):
-    cells K .. N-K-1, K = Ng + Nr."""
+def _work_dtype(x: np.ndarray) -> type[np.floating]:
+    """Float32 data keeps float32 arithmetic (its own precision, half the memory traffic)."""
+    return np.float32 if x.dtype == np.float32 else np.float64
+
+
+def _side_means(x: np.ndarray, n_guard: int, n_ref: int) -> tuple[np.ndarray, np.ndarray]:
+    """Means of the lower and upper reference cells of every cell with a full window (last axis):
+    cells K .. N-K-1, K = Ng + Nr.
+
+    One running mean over Nr cells serves both sides: cell i's lower cells start at i - K, its
+    upper cells at i + Ng + 1. Only windows wholly inside the array are used, so the filter's
+    boundary mode never matters."""
     k = n_guard + n_ref
     n = x.shape[-1]
-    s = np.zeros((*x.shape[:-1], n + 1))
-    np.cumsum(x, axis=-1, dtype=np.float64, out=s[..., 1:])
-    # S[j] = sum of x[:j]; cell i: lower = S[i-Ng] - S[i-K], upper = S[i+K+1] - S[i+Ng+1].
-    lower = s[..., k - n_guard : n - k - n_guard] - s[..., : n - 2 * k]
-    upper = s[..., 2 * k + 1 :] - s[..., k + n_guard + 1 : n - k + n_guard + 1]
+    means = uniform_filter1d(x, n_ref, axis=-1, output=_work_dtype(x))
+    c = n_ref // 2  # uniform_filter1d puts a window's mean at its first cell + Nr // 2
+    lower = means[..., c : n - 2 * k + c]
+    upper = means[..., k + n_guard + 1 + c : n - k + n_guard + 1 + c]
     return lower, upper
 
 
@@ -111,11 +126,11 @@ def _noise_full_windows(
     """Noise level of the cells K .. N-K-1 along the last axis."""
     if kind is CfarKind.OS:
         return _os_noise(x, n_guard, n_ref, _os_rank(n_ref, rank))
-    lower, upper = _side_sums(x, n_guard, n_ref)
+    lower, upper = _side_means(x, n_guard, n_ref)
     if kind is CfarKind.CA:
-        return (lower + upper) / (2 * n_ref)
+        return 0.5 * (lower + upper)
     pick = np.maximum if kind is CfarKind.GO else np.minimum
-    return pick(lower, upper) / n_ref
+    return pick(lower, upper)
 
 
 def _os_rank(n_ref: int, rank: int | None) -> int:
@@ -181,7 +196,7 @@ def ca_cfar(
 ) -> np.ndarray:
     """The seed's CA-CFAR: X_i >= mean(R_low ∪ R_up) + bias."""
     _check_window(n_guard, n_ref)
-    # Fast path of `cfar`: compare only the cells with a full window, no NaN-filled threshold.
+    # Fast path of `cfar`: compare only the cells with a full window, in place, no NaN threshold.
     k = n_guard + n_ref
     xl = np.moveaxis(np.asarray(x), axis, -1)
     n = xl.shape[-1]
@@ -191,8 +206,11 @@ def ca_cfar(
         cells, source = slice(k, n - k), xl
     out = np.zeros(xl.shape, dtype=bool)
     if source.shape[-1] > 2 * k:
-        lower, upper = _side_sums(source, n_guard, n_ref)
-        out[..., cells] = xl[..., cells] >= (lower + upper) * (1.0 / (2 * n_ref)) + bias
+        lower, upper = _side_means(source, n_guard, n_ref)
+        threshold = np.add(lower, upper)
+        threshold *= 0.5
+        threshold += bias
+        np.greater_equal(xl[..., cells], threshold, out=out[..., cells])
     return np.moveaxis(out, -1, axis)
 
 

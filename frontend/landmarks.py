@@ -1,9 +1,10 @@
 """Tree landmarks: compact radar returns as bearing-range observations in the robot frame.
 
 Panoramic scans: compact peaks (`frontend.peaks`) that are neither an azimuth side lobe of a
-stronger return nor canopy or ground clutter beside a stronger trunk. Every ray of a panoramic
-scan is taken at its own time, so each tree is moved to the scan's reference time with the
-vehicle's velocity.
+stronger return, nor canopy or ground clutter beside a stronger trunk, nor one of a crowd of
+similar peaks closer together than trunks stand (the point-like returns of a wall or car).
+Every ray of a panoramic scan is taken at its own time, so each tree is moved to the scan's
+reference time with the vehicle's velocity.
 
 Phased array: the fused polar map of one stop (`frontend.phaser.fuse_sweeps`) goes through the
 same peak finder, with every "ray" a global steering angle; the trees are then moved from the PTU
@@ -49,6 +50,10 @@ class LandmarkParams:
     # Equal maxima closer than trunks stand are one saturated plateau; canopy lies within ~1.3 m
     # of its trunk; ground clutter beside a trunk is far weaker than it.
     dominance: tuple[tuple[float, float], ...] = ((0.6, 0.0), (1.3, 3.0), (3.0, 15.0))
+    # Trunks stand further apart than this: a peak with a rival at most this many dB weaker
+    # this close is one of the point-like returns an extended wall or car breaks into.
+    crowd_radius: float = 1.3
+    crowd_margin_db: float = 3.0
     sidelobe_beams: float = 10.0  # azimuth side lobes of a strong return reach this far
     sidelobe_margin_db: float = 15.0
     cluster_radius: float = 0.6  # point lists only
@@ -70,6 +75,8 @@ def extract_landmarks(
     peaks = detect_peaks(scan, image, p.peaks)
     xy = motion_corrected(peaks.xy(), peaks.time - scan.t, velocity)
     keep = narrow(peaks, p) & above_sidelobes(peaks, p) & dominant(xy, peaks.db, p.dominance)
+    kept = np.flatnonzero(keep)
+    keep[kept] = isolated(xy[kept], peaks.db[kept], p.crowd_radius, p.crowd_margin_db)
     peaks, xy = peaks.select(keep), xy[keep]
     point_size = np.maximum(p.peaks.point_depth, peaks.range * p.beamwidth)
     compact = blob_length(image, peaks, p.peaks, p.blob_level_db) <= p.max_blob_sizes * point_size
@@ -140,6 +147,19 @@ def dominant(xy: np.ndarray, db: np.ndarray, rules: tuple[tuple[float, float], .
         inside = dist <= radius
         keep[b[inside & (diff >= margin)]] = False  # ties drop the later peak
         keep[a[inside & (-diff >= max(margin, np.finfo(float).tiny))]] = False
+    return keep
+
+
+def isolated(xy: np.ndarray, db: np.ndarray, radius: float, margin_db: float) -> np.ndarray:
+    """Peaks with no other peak within `radius` that is at most `margin_db` weaker (or stronger)."""
+    keep = np.ones(len(xy), dtype=bool)
+    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
+    if len(pairs) == 0:
+        return keep
+    a, b = pairs[:, 0], pairs[:, 1]
+    diff = db[a] - db[b]
+    keep[a[diff <= margin_db]] = False  # b is a rival of a
+    keep[b[-diff <= margin_db]] = False
     return keep
 
 

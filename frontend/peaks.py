@@ -1,6 +1,8 @@
 """Compact returns in a polar scan: CFAR-confirmed local maxima, refined and measured.
 
-CA-CFAR along range marks cells above the local background; the local maxima among them are
+CA-CFAR along range marks cells above the local background; the local maxima among them that
+stand above the thermal noise and, on a calibrated radar, above the return of the weakest trunk
+at their range (radar equation, r^-4: canopy and ground clutter are 15-20 dB weaker) are
 candidates. Each candidate's position is refined to a fraction of a cell by a parabola through
 its neighbours, and its extent is measured where the return falls WIDTH_LEVEL_DB below its peak:
 along its ray, along its range bin, and as the connected blob in the plane (a wall seen
@@ -20,6 +22,9 @@ from radarslam.types import PolarScan, PowerEncoding, wrap_angle
 WIDTH_LEVEL_DB = 6.0
 SATURATION_MARGIN_DB = 0.5  # within this of the ceiling a return counts as clipped
 FLOOR_RAYS = 64  # rays sampled for the noise floor of each range column
+# The floor is a low quantile over rays: in an orchard most rays of a far range column cross
+# canopy or a trunk, so the median sits 10-15 dB above the noise there.
+FLOOR_QUANTILE = 0.25
 BLOB_CELLS_PER_DEPTH = 4  # range sampling of the blob, per point-target depth
 EXTENT_REACH = 12  # cells followed along each polar axis when measuring a return's width
 BLOB_REACH_BEAMS = 4.0  # the blob is followed this many beam widths across the line of sight
@@ -37,9 +42,16 @@ class PeakParams:
     guard: float = 1.5  # CFAR guard length on each side of the cell under test
     reference: float = 4.0  # CFAR reference length on each side
     bias_db: float = 12.0
-    min_snr_db: float = 15.0  # above the scan's noise floor (the median of each range column)
+    min_snr_db: float = 15.0  # above the mean thermal noise of the range column (`noise_floor`)
     separation: float = 0.6  # along range between two local maxima on one ray
     max_bearing: float = np.pi  # field of view: |azimuth| at most this
+    peak_window_beams: float = 0.5  # a peak is the maximum of +- this many beam widths of rays
+    # Calibration: dB of a 1 m^2 point target on boresight, extrapolated to 1 m along the radar
+    # equation's r^-4 (None: uncalibrated, no RCS test). Below `stc_range` the radar's
+    # sensitivity-time control holds a target's power constant.
+    one_m2_db: float | None = None
+    stc_range: float = 0.0
+    min_rcs_db: float = -12.0  # dBsm: a trunk is stronger; canopy and ground clutter are weaker
 
 
 @dataclass
@@ -106,16 +118,36 @@ def detect_peaks(scan: PolarScan, image: PolarImage, p: PeakParams) -> Peaks:
     db, cell = image.db, image.cell
     n_ref = max(1, round(p.reference / cell))
     hits = ca_cfar(db, round(p.guard / cell), n_ref, p.bias_db, axis=1, edges="pad")
-    hits &= db >= _local_max(
-        db, max(1, round(p.beamwidth / image.spacing)), round(p.separation / cell)
-    )
-    floor = np.median(db[:: max(1, len(db) // FLOOR_RAYS)], axis=0)  # a sample of rays will do
-    hits &= db >= floor + p.min_snr_db
+    half_rays = max(1, int(p.peak_window_beams * p.beamwidth / image.spacing))
+    hits &= db >= _local_max(db, half_rays, round(p.separation / cell))
+    hits &= db >= (noise_floor(db) + p.min_snr_db)[None, :]
+    hits &= db >= min_power_db(image, p)[None, :]
     hits &= ((image.ranges >= p.min_range) & (image.ranges <= p.max_range))[None, :]
     hits[:, [0, -1]] = False  # the parabola needs both range neighbours
     hits &= (np.abs(scan.azimuths) <= p.max_bearing)[:, None]
     ray, col = np.nonzero(hits)
     return _refined(scan, image, ray, col)
+
+
+def noise_floor(db: np.ndarray) -> np.ndarray:
+    """Mean thermal noise (dB) of each range column, from a low quantile over a sample of rays.
+
+    Square-law detected Gaussian noise is exponential: its q-quantile lies -10 log10(-ln(1 - q))
+    dB (5.4 dB for q = 1/4) below its mean. Clutter in a share c < 1 - q of the rays only moves
+    it to the noise's q / (1 - c) quantile (c = 1/2: 3.8 dB up), where the median breaks down."""
+    sample = db[:: max(1, len(db) // FLOOR_RAYS)]
+    quantile = np.quantile(sample, FLOOR_QUANTILE, axis=0)
+    return quantile - 10.0 * np.log10(-np.log1p(-FLOOR_QUANTILE))
+
+
+def min_power_db(image: PolarImage, p: PeakParams) -> np.ndarray:
+    """Weakest dB a trunk of `min_rcs_db` gives in each range column (radar equation, r^-4);
+    -inf when uncalibrated. Never above the ceiling: a clipped return may be far stronger."""
+    if p.one_m2_db is None:
+        return np.full(len(image.ranges), -np.inf)
+    r = np.maximum(image.ranges, max(p.stc_range, 1e-3))
+    level = p.one_m2_db + p.min_rcs_db - 40.0 * np.log10(r)
+    return np.minimum(level, image.ceiling_db - SATURATION_MARGIN_DB)
 
 
 def _refined(scan: PolarScan, image: PolarImage, ray: np.ndarray, col: np.ndarray) -> Peaks:

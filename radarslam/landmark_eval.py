@@ -8,6 +8,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from radarslam.types import SceneTruth
+from sim.radar import OCCLUSION_CELLS, OCCLUSION_TOLERANCE, RAY_GROUPS, first_hit_depth
+from sim.scenes import Scene
 
 MATCH_TOLERANCE = 0.75  # m; trees stand at least ~1.5 m apart
 
@@ -124,3 +126,72 @@ class ScoreAccumulator:
         return DetectionScore(
             self.detections, self.true_positives, self.visible, self.visible_found, rmse
         )
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """When a panoramic sensor looked where: the centre azimuth (sensor frame) and time of each
+    sector of its revolution."""
+
+    azimuth: np.ndarray
+    t: np.ndarray
+
+
+def sweep_of(azimuths: np.ndarray, ray_times: np.ndarray, sectors: int = RAY_GROUPS) -> Sweep:
+    """The middle ray of each of `sectors` runs of rays: the simulator casts the shadows of each
+    of its RAY_GROUPS runs from there."""
+    groups = np.array_split(np.arange(len(azimuths)), min(sectors, len(azimuths)))
+    mid = np.array([g[len(g) // 2] for g in groups])
+    return Sweep(np.asarray(azimuths)[mid], np.asarray(ray_times)[mid])
+
+
+class SweepVisibility:
+    """Which true landmarks a moving panoramic radar could see, with the simulator's own shadows.
+
+    A revolution takes time (1 s for the K2Pi, 1.5 m of travel in an orchard), so each landmark
+    is judged from where the radar was when its beam passed: the sector whose azimuth is nearest
+    the landmark's bearing from that sector's pose. Shadows are those the simulator rendered
+    (`sim.radar.first_hit_depth`: trunks and walls on 0.25 degree cells, cast from each sector's
+    pose); a shadowed trunk returns 15 dB less, as weak as canopy. The exact-disc test of
+    `visible_landmarks` disagreed with it for lines of sight grazing a nearer trunk."""
+
+    def __init__(self, truth: SceneTruth):
+        m = len(truth.landmark_xy)
+        self.truth = truth
+        self.occluders = Scene(
+            "occluders", np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.uint8), np.zeros((0, 2)),
+            truth.landmark_xy, truth.landmark_radius, np.zeros(m, np.uint8), truth.walls,
+        )  # fmt: skip
+
+    def visible(
+        self,
+        poses: np.ndarray,
+        azimuths: np.ndarray,
+        min_range: float,
+        max_range: float,
+        max_bearing: float = np.pi,
+    ) -> np.ndarray:
+        """Indices of the landmarks seen by sectors looking along `azimuths` [S] from `poses`
+        [S, 3] (x, y, yaw), inside the range window and |bearing| <= max_bearing."""
+        rel = self.truth.landmark_xy[None, :, :] - poses[:, None, :2]
+        angle = np.arctan2(rel[..., 1], rel[..., 0])
+        bearing = np.angle(np.exp(1j * (angle - poses[:, 2:3])))
+        sector = np.argmin(np.abs(np.angle(np.exp(1j * (bearing - azimuths[:, None])))), axis=0)
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+        parts = []
+        for s in np.unique(sector):
+            idx = np.flatnonzero(sector == s)
+            d, b = dist[s, idx], bearing[s, idx]
+            idx = idx[(d >= min_range) & (d <= max_range) & (np.abs(b) <= max_bearing)]
+            if len(idx):
+                parts.append(
+                    idx[self._unshadowed(poses[s, :2], angle[s, idx], dist[s, idx], max_range)]
+                )
+        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, int)
+
+    def _unshadowed(
+        self, origin: np.ndarray, angle: np.ndarray, dist: np.ndarray, max_range: float
+    ) -> np.ndarray:
+        depth = first_hit_depth(self.occluders, origin, origin, max_range + 1.0)
+        cell = ((angle + np.pi) / (2 * np.pi) * OCCLUSION_CELLS).astype(int) % OCCLUSION_CELLS
+        return depth[cell] >= dist - OCCLUSION_TOLERANCE

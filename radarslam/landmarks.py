@@ -22,7 +22,14 @@ from frontend.phaser import FusedScan, LeverArm, fuse_sweeps, xy_map
 from frontend.ppi import CartesianGrid, PpiCache
 from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
-from radarslam.landmark_eval import DetectionScore, ScoreAccumulator, visible_landmarks
+from radarslam.landmark_eval import (
+    DetectionScore,
+    ScoreAccumulator,
+    Sweep,
+    SweepVisibility,
+    sweep_of,
+    visible_landmarks,
+)
 from radarslam.simulation import Progress
 from radarslam.trajectory import Trajectory2D, interpolate
 from radarslam.types import (
@@ -40,6 +47,11 @@ from viz.rerun_log import POLAR_DYNAMIC_RANGE_DB, NullSink, Sink, to_u8
 # Azimuth beam widths of the supported panoramic radars, told apart by their rays per turn.
 K2PI_BEAMWIDTH = math.radians(3.0)
 NAVTECH_BEAMWIDTH = math.radians(1.8)
+# Calibration (dB of a 1 m^2 point target extrapolated to 1 m along r^-4, and the range below which
+# the sensitivity-time control holds it constant), measured on the simulated radars as a corner
+# reflector would be on a real one: tests/frontend/test_landmarks.py checks them.
+K2PI_ONE_M2_DB, K2PI_STC_RANGE = 96.0, 10.0
+NAVTECH_ONE_M2_DB, NAVTECH_STC_RANGE = 104.7, 5.0
 MAP_MIN_SIGHTINGS = 3
 MAP_MIN_RATE = 0.3
 MAP_CLUSTER_RADIUS = 0.7  # m
@@ -58,10 +70,14 @@ PHASER_PARAMS = LandmarkParams(
         reference=2.0,
         max_bearing=math.radians(120.0),  # beyond, only the weak edge of a steered beam looks
         min_snr_db=6.0,
+        peak_window_beams=1.0,
     ),
     range_sigma=0.03,
     bearing_sigma_beams=0.05,
     max_blob_sizes=1.6,
+    # It maps orchards at 1-6 m, with no wall to break up; its 20 degree beam places trees 1.5 m
+    # apart closer than that (the crowding test cost 1.2 % recall and gained nothing).
+    crowd_radius=0.0,
 )
 
 # Logged views (display only): a PPI around the landmark window; the phaser stop's XY map.
@@ -79,9 +95,20 @@ def landmark_params_for(scan: PolarScan) -> LandmarkParams:
     (benchmarks/landmarks.py), where a trunk is a point scatterer.
     """
     if len(scan.azimuths) <= 360:  # K2Pi: 0.75 m range resolution, zero-padded twice
-        peaks = PeakParams(K2PI_BEAMWIDTH, point_depth=2.0, min_range=2.0, max_range=25.0)
-        return LandmarkParams(peaks, range_sigma=0.04, bearing_sigma_beams=0.08)
-    peaks = PeakParams(NAVTECH_BEAMWIDTH, point_depth=0.5, min_range=2.0, max_range=25.0)
+        peaks = PeakParams(
+            K2PI_BEAMWIDTH, point_depth=2.0, min_range=2.0, max_range=25.0, bias_db=6.0,
+            one_m2_db=K2PI_ONE_M2_DB, stc_range=K2PI_STC_RANGE,
+        )  # fmt: skip
+        # Trees 1.5-2.5 m apart in a row share a 3 degree beam beyond ~15 m and merge into one
+        # -6 dB blob of two point sizes; walls and cars are wider in azimuth than the beam.
+        return LandmarkParams(
+            peaks, range_sigma=0.04, bearing_sigma_beams=0.08, max_blob_sizes=2.0,
+            max_beam_widths=1.5,
+        )  # fmt: skip
+    peaks = PeakParams(
+        NAVTECH_BEAMWIDTH, point_depth=0.5, min_range=2.0, max_range=25.0,
+        one_m2_db=NAVTECH_ONE_M2_DB, stc_range=NAVTECH_STC_RANGE,
+    )  # fmt: skip
     return LandmarkParams(peaks, range_sigma=0.04, bearing_sigma_beams=0.15)
 
 
@@ -207,6 +234,7 @@ class LandmarkViews:
 @dataclass
 class LandmarkResult:
     observations: list[LandmarkObservations] = field(default_factory=list)
+    sweeps: list[Sweep | None] = field(default_factory=list)  # per observation; None: a stop
     params: LandmarkParams | None = None
     truth: SceneTruth | None = None
     ground_truth: Trajectory2D | None = None
@@ -242,7 +270,7 @@ def extract_all(
         elif isinstance(record, SceneTruth):
             result.truth = record
         obs = extractor.push(record)
-        _append(result, obs)
+        _append(result, obs, record if isinstance(record, PolarScan) else None)
         _log(views, result, record if isinstance(record, PolarScan) else extractor, obs)
         if progress and isinstance(record, PolarScan | PhaserSweep):
             radar += 1
@@ -278,9 +306,12 @@ def _log(
         views.phaser(k, source.last_fused, obs)
 
 
-def _append(result: LandmarkResult, obs: LandmarkObservations | None) -> None:
+def _append(
+    result: LandmarkResult, obs: LandmarkObservations | None, scan: PolarScan | None = None
+) -> None:
     if obs is not None:
         result.observations.append(obs)
+        result.sweeps.append(sweep_of(scan.azimuths, scan.ray_times) if scan else None)
 
 
 def world_positions(obs: LandmarkObservations, pose: np.ndarray) -> np.ndarray:
@@ -300,14 +331,15 @@ def score(result: LandmarkResult) -> None:
     at_scans = interpolate(gt, np.array([o.t for o in result.observations]))
     poses = np.column_stack([at_scans.x, at_scans.y, at_scans.yaw])
     per_scan, seen = ScoreAccumulator(), np.zeros(len(truth.landmark_xy), int)
+    sweeps = SweepVisibility(truth)
     view = (params.peaks.min_range, params.peaks.max_range, params.peaks.max_bearing)
     world = []
-    for obs, pose in zip(result.observations, poses, strict=True):
+    for obs, pose, sweep in zip(result.observations, poses, result.sweeps, strict=True):
         xy = world_positions(obs, pose)
         near = np.flatnonzero(
             np.hypot(*(truth.landmark_xy - pose[:2]).T) <= params.peaks.max_range + 2
         )
-        visible = visible_landmarks(truth, pose, *view)
+        visible = visible_from(sweeps, gt, pose, sweep, view)
         per_scan.add(xy, truth.landmark_xy[near], np.flatnonzero(np.isin(near, visible)))
         seen[visible] += 1
         world.append(xy)
@@ -320,6 +352,21 @@ def score(result: LandmarkResult) -> None:
     mapped = ScoreAccumulator()
     mapped.add(result.map_xy, truth.landmark_xy, np.flatnonzero(seen >= min_sightings))
     result.map_score = mapped.score()
+
+
+def visible_from(
+    sweeps: SweepVisibility,
+    gt: Trajectory2D,
+    pose: np.ndarray,
+    sweep: Sweep | None,
+    view: tuple[float, float, float],
+) -> np.ndarray:
+    """True trees the sensor could see: a panoramic scan's from the poses at which its beam
+    swept them (the vehicle moves during a revolution); a phased-array stop's from `pose`."""
+    if sweep is None:
+        return visible_landmarks(sweeps.truth, pose, *view)
+    at = interpolate(gt, sweep.t)
+    return sweeps.visible(np.column_stack([at.x, at.y, at.yaw]), sweep.azimuth, *view)
 
 
 def aggregate_map(

@@ -242,3 +242,15 @@ def test_minmax_normalise_per_row():
 
 def test_phaser_defaults_are_the_smartfarm_values():
     assert (PHASER_GUARD_CELLS, PHASER_REFERENCE_CELLS, PHASER_BIAS) == (5, 15, 0.1)
+
+
+def test_float32_padding_stays_float32_and_detects_as_in_float64(rng):
+    x = rng.exponential(1.0, (20, 300)).astype(np.float32)
+    x[:, [0, 150, 299]] = 40.0  # targets at both borders need the pad
+    padded = extend_with_means(x, 7, axis=1)
+    assert padded.dtype == np.float32 and padded.shape == (20, 314)
+    np.testing.assert_allclose(padded[:, 0], x[:, :7].mean(axis=1, dtype=np.float64), rtol=1e-6)
+    got = ca_cfar(x, 2, 5, 0.3, axis=1, edges="pad")
+    want = slow_detect(x.astype(np.float64), 2, 5, 0.3, 1, "pad")
+    np.testing.assert_array_equal(got, want)
+    assert got[:, 0].all() and got[:, 299].all()

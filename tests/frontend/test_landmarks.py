@@ -7,11 +7,21 @@ from frontend.landmarks import (
     LandmarkParams,
     dominant,
     extract_landmarks,
+    isolated,
     motion_corrected,
     trees_from_points,
 )
-from frontend.peaks import PeakParams, azimuth_between, parabola_vertex
-from radarslam.landmarks import landmark_params_for
+from frontend.peaks import (
+    SATURATION_MARGIN_DB,
+    PeakParams,
+    PolarImage,
+    azimuth_between,
+    min_power_db,
+    noise_floor,
+    parabola_vertex,
+    polar_image,
+)
+from radarslam.landmarks import K2PI_ONE_M2_DB, NAVTECH_ONE_M2_DB, landmark_params_for
 from sim.radar import K2PI, NAVTECH, PanoramicRadar
 from sim.scenes import Kind, SceneBuilder
 from tests.conftest import straight
@@ -119,3 +129,67 @@ def test_point_clusters_become_trees_at_their_weighted_centre():
 
 def landmark_params_for_k2pi() -> LandmarkParams:
     return LandmarkParams(PeakParams(np.radians(3.0), 2.0, 2.0, 25.0), range_sigma=0.04)
+
+
+@pytest.mark.parametrize(
+    ("params", "one_m2_db"),
+    [(K2PI, K2PI_ONE_M2_DB), (NAVTECH, NAVTECH_ONE_M2_DB)],
+    ids=["k2pi", "navtech"],
+)
+def test_calibration_is_the_power_of_a_one_square_metre_trunk(params, one_m2_db):
+    """Peak dB + 40 log10 r of 1 m^2 trunks beyond the STC range (median over speckle)."""
+    b = SceneBuilder()
+    ranges = 11.0 + 0.55 * np.arange(24)
+    angles = 0.1 + np.arange(24) * 2 * np.pi / 24
+    for r, a in zip(ranges, angles, strict=True):
+        b.landmark(r * np.cos(a), r * np.sin(a), 0.0, 1.0, Kind.TRUNK)
+    readings = []
+    for seed in range(2):
+        scan = PanoramicRadar(params, b.build("reflectors"), straight(0.0, 2.0), seed=seed).scan(0)
+        image = polar_image(scan, landmark_params_for(scan).peaks)
+        for r, a in zip(ranges, angles, strict=True):
+            ray = np.argmin(np.abs(np.angle(np.exp(1j * (scan.azimuths - a)))))
+            col = np.argmin(np.abs(image.ranges - r))
+            patch = image.db[np.arange(ray - 2, ray + 3) % len(scan.azimuths), col - 3 : col + 4]
+            readings.append(patch.max() + 40 * np.log10(r))
+    assert np.median(readings) == pytest.approx(one_m2_db, abs=1.5)
+
+
+def test_noise_floor_is_the_mean_noise_and_survives_clutter_in_most_rays():
+    rng = np.random.default_rng(5)
+    power = rng.exponential(4.0, (400, 30))  # mean noise 6.02 dB
+    error = noise_floor(10 * np.log10(power)) - 10 * np.log10(4.0)
+    assert abs(error.mean()) < 0.5 and np.abs(error).max() < 3.0  # 1 dB scatter: 64 rays
+    power[: 400 * 6 // 10] += 1e3  # 60 % of the rays cross clutter at every range
+    db = 10 * np.log10(power)
+    # the 1/4 quantile becomes the noise's 0.25 / 0.4 quantile: 5.3 dB up, far from the clutter
+    raised = noise_floor(db) - 10 * np.log10(4.0)
+    assert 3.5 < raised.mean() < 7.0 and raised.max() < 10.0
+    assert np.all(np.median(db, axis=0) > 25.0)  # the median sits on the clutter
+
+
+def test_weakest_trunk_power_follows_the_radar_equation_and_never_exceeds_the_ceiling():
+    p = PeakParams(0.05, 2.0, 2.0, 25.0, one_m2_db=96.0, stc_range=10.0, min_rcs_db=-12.0)
+    ranges = np.array([2.0, 5.0, 10.0, 20.0])
+    image = PolarImage(np.zeros((1, 4), np.float32), ranges, 0.4, 0.02)
+    want = 84.0 - 40 * np.log10([10.0, 10.0, 10.0, 20.0])  # constant below the STC range
+    np.testing.assert_allclose(min_power_db(image, p), want)
+    image.ceiling_db = 40.0
+    assert np.all(min_power_db(image, p) <= 40.0 - SATURATION_MARGIN_DB)
+    uncalibrated = PeakParams(0.05, 2.0, 2.0, 25.0)
+    assert np.all(min_power_db(image, uncalibrated) == -np.inf)
+
+
+def test_crowded_peaks_are_dropped_but_trees_apart_and_weak_neighbours_are_not_rivals():
+    xy = np.array([[10.0, 0.0], [10.8, 0.0], [20.0, 0.0], [21.6, 0.0], [30.0, 0.0], [30.9, 0.0]])
+    db = np.array([40.0, 38.0, 40.0, 40.0, 45.0, 30.0])
+    # a wall's two similar returns 0.8 m apart; two trees 1.6 m apart; a trunk and 15 dB weaker
+    assert isolated(xy, db, 1.3, 3.0).tolist() == [False, False, True, True, True, False]
+
+
+def test_k2pi_wall_and_car_returns_in_the_test_scene_are_rejected_by_shape():
+    scan = scan_of(K2PI, seed=4)
+    params = landmark_params_for(scan)
+    assert params.peaks.one_m2_db is not None
+    found, _ = matched(extract_landmarks(scan, params).xy(), TREES)
+    assert found.all() and len(extract_landmarks(scan, params)) == len(TREES)

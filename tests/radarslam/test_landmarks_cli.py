@@ -7,10 +7,16 @@ import numpy as np
 import pytest
 
 from radarslam.config import RadarKind, RadarOptions, SimulationConfig
-from radarslam.landmark_eval import ScoreAccumulator, match_to_truth, visible_landmarks
+from radarslam.landmark_eval import (
+    ScoreAccumulator,
+    SweepVisibility,
+    match_to_truth,
+    visible_landmarks,
+)
 from radarslam.landmarks import PHASER_MAP_EXTENT, PHASER_MAP_RESOLUTION, PPI_PIXELS
 from radarslam.simulation import simulate
 from radarslam.types import SceneTruth
+from sim.radar import OCCLUSION_CELLS
 from sim.scenarios import ScenarioName
 from tests.radarslam.test_cli import assert_one_line_error, run
 from tests.viz.rrd import column_values, entity_rows
@@ -191,3 +197,24 @@ def test_ppi_view_builds_one_geometry_and_draws_a_target_under_its_detection():
             ppi_pixels(target[None], image.shape, view.extent), [[col + 0.5, row + 0.5]], atol=1.0
         )
     assert image.shape == (PPI_PIXELS, PPI_PIXELS) and len(view.cache._cache) == 1
+
+
+def test_sweep_visibility_judges_each_tree_from_where_the_beam_passed_it():
+    """A trunk at 10 m hides a tree at 20 m from the origin, but not from 1 m to the left, where
+    the radar was when its beam swept forward; the tree behind stays hidden from the origin."""
+    t = truth([(10, 0), (20, 0), (-20, 0), (-10, 0)], radius=0.2)
+    assert visible_landmarks(t, np.zeros(3), 1.0, 25.0).tolist() == [0, 3]
+    poses = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])  # sector 0 looks forward, 1 backward
+    got = SweepVisibility(t).visible(poses, np.array([0.0, np.pi]), 1.0, 25.0)
+    assert got.tolist() == [0, 1, 3]
+
+
+def test_sweep_visibility_casts_shadows_like_the_simulator():
+    """A line of sight grazing a trunk's edge lies in an occlusion cell the trunk touches, so the
+    simulator renders the tree behind it 15 dB down: not visible, though the exact disc misses."""
+    cell = 2 * np.pi / OCCLUSION_CELLS
+    gap = 0.2 / 10 + 0.1 * cell  # just clear of the 0.2 m trunk at 10 m, within its cell
+    t = truth([(10, 0), (20 * np.cos(gap), 20 * np.sin(gap))], radius=0.2)
+    assert visible_landmarks(t, np.zeros(3), 1.0, 25.0).tolist() == [0, 1]
+    hidden = SweepVisibility(t).visible(np.zeros((1, 3)), np.zeros(1), 1.0, 25.0)
+    assert hidden.tolist() == [0]
