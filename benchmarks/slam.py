@@ -12,7 +12,10 @@ graph, EKF, health monitor, supervisor, output files, and the rest of the pipeli
 wrap the stages' public methods: about 0.4 us per call, a million calls in a 10-minute run.
 
     python benchmarks/slam.py [--minutes M] [--radar k2pi|navtech|all]
-                              [--scenario orchard|urban|all]
+                              [--scenario orchard|urban|all] [--combinations "radar only,all"]
+                              [--no-multipath]
+
+`--combinations` picks rows by name (Navtech runs are long: a 10-minute bag holds 2400 scans).
 """
 
 from __future__ import annotations
@@ -192,7 +195,13 @@ def fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
-def table(scenario: ScenarioName, radar: RadarKind, minutes: float) -> None:
+def table(
+    scenario: ScenarioName,
+    radar: RadarKind,
+    minutes: float,
+    combinations: list[str],
+    multipath: bool = True,
+) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         bag = simulated(folder, scenario, radar, minutes, CONSUMER_GNSS)
@@ -201,8 +210,8 @@ def table(scenario: ScenarioName, radar: RadarKind, minutes: float) -> None:
         print(f"  {'sensors':24s} {'ATE m':>7s} {'smooth':>7s} {'KITTI %':>8s} {'deg/100m':>9s} "
               f"{'map m':>7s} {'assoc':>7s} {'scans/s':>8s} {'x real time':>11s}")  # fmt: skip
         ate = {}
-        for name, sensors in COMBINATIONS.items():
-            m, seconds, scans = run(bag, sensors, folder)
+        for name in combinations:
+            m, seconds, scans = run(bag, COMBINATIONS[name], folder)
             ate[name] = m.get("ate_rmse")
             print(
                 f"  {name:24s} {fmt(m.get('ate_rmse'), '7.3f')} "
@@ -212,6 +221,8 @@ def table(scenario: ScenarioName, radar: RadarKind, minutes: float) -> None:
                 f"{scans / seconds:8.1f} {60 * minutes / seconds:11.1f}"
             )
             print(f"      {TIMER.line(seconds, scans)}")
+        if not multipath or "all" not in ate:
+            return
         jumpy = simulated(folder, scenario, radar, minutes, MULTIPATH_GNSS)
         m, _, _ = run(jumpy, COMBINATIONS["all"], folder)
         clean = ate["all"]
@@ -227,7 +238,15 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--radar", default="all", choices=["all", "k2pi", "navtech"])
     parser.add_argument("--scenario", default="all", choices=["all", "orchard", "urban"])
+    parser.add_argument(
+        "--combinations", default=",".join(COMBINATIONS), help="rows, by name, comma-separated"
+    )
+    parser.add_argument("--no-multipath", action="store_true", help="skip the multipath run")
     args = parser.parse_args()
+    combinations = [c.strip() for c in args.combinations.split(",")]
+    unknown = [c for c in combinations if c not in COMBINATIONS]
+    if unknown:
+        parser.error(f"unknown combination {unknown[0]!r}; known: {', '.join(COMBINATIONS)}")
     TIMER.install()
     radars = [RadarKind.K2PI, RadarKind.NAVTECH] if args.radar == "all" else [RadarKind(args.radar)]
     scenarios = (
@@ -237,7 +256,7 @@ def main() -> None:
     )
     for scenario in scenarios:
         for radar in radars:
-            table(scenario, radar, args.minutes)
+            table(scenario, radar, args.minutes, combinations, not args.no_multipath)
 
 
 if __name__ == "__main__":
