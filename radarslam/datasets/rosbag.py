@@ -54,14 +54,20 @@ class BagWriter:
 
     def write(self, record: Record, log_time_ns: int) -> None:
         topic = M.TOPIC_OF[type(record)]
-        msgtype, msg = self.factory.to_message(record)
         if topic not in self.connections:
+            msgtype = self.factory.to_message(record)[0]
             self.connections[topic] = self.writer.add_connection(
                 topic, msgtype, typestore=self.store
             )
-        self.writer.write(
-            self.connections[topic], log_time_ns, self.store.serialize_cdr(msg, msgtype)
-        )
+        self.writer.write(self.connections[topic], log_time_ns, self.serialize(record))
+
+    def serialize(self, record: Record) -> bytes:
+        """CDR bytes of the record's message; the high-rate types are packed directly."""
+        encode = _FAST_ENCODERS.get(type(record))
+        if encode is not None:
+            return encode(record)
+        msgtype, msg = self.factory.to_message(record)
+        return bytes(self.store.serialize_cdr(msg, msgtype))
 
 
 def _is_bag_dir(path: Path) -> bool:
@@ -280,4 +286,69 @@ _FAST_DECODERS: dict[str, Callable[[bytes, str], Record]] = {
     M.IMU: _imu,
     M.ODOMETRY: _odometry,
     M.NAVSATFIX: _fix,
+}
+
+
+# The writer's side: the same layouts packed straight from the records, byte for byte what
+# rosbags serializes from the `messages` builders (tests compare them); about 30 % of the time a
+# simulation takes went into building and serializing these messages.
+_IMU_BODY = struct.Struct("<37d")
+_ODOMETRY_BODY = struct.Struct("<85d")
+_NO_COVARIANCE = (-1.0,) + (0.0,) * 8  # sensor_msgs/Imu: element 0 = -1, not provided
+_ZEROS_8, _ZEROS_35 = (0.0,) * 8, (0.0,) * 35
+
+
+def _put_string(out: bytearray, text: str) -> None:
+    out += bytes(-(len(out) - _PAYLOAD) % 4)
+    data = text.encode() + b"\x00"
+    out += _U32.pack(len(data)) + data
+
+
+def _cdr_header(t: float, frame: str) -> bytearray:
+    ns = M.to_ns(t)
+    out = bytearray(_CDR_LE + b"\x00\x00")
+    out += _STAMP.pack(ns // M.NS, ns % M.NS)
+    _put_string(out, frame)
+    return out
+
+
+def _pad8(out: bytearray) -> bytearray:
+    out += bytes(-(len(out) - _PAYLOAD) % 8)
+    return out
+
+
+def _imu_cdr(g: GyroSample) -> bytes:
+    body = _IMU_BODY.pack(
+        0.0, 0.0, 0.0, 1.0, *_NO_COVARIANCE,  # orientation: not measured
+        0.0, 0.0, g.yaw_rate, *_ZEROS_8, g.sigma**2,
+        0.0, 0.0, 0.0, *_NO_COVARIANCE,
+    )  # fmt: skip
+    return bytes(_pad8(_cdr_header(g.t, "imu")) + body)
+
+
+def _odometry_cdr(
+    t: float, frame: str, xy_yaw: tuple[float, float, float], vx: float, wz: float, var_vx: float
+) -> bytes:
+    out = _cdr_header(t, frame)
+    _put_string(out, "base_link")
+    x, y, yaw = xy_yaw
+    body = _ODOMETRY_BODY.pack(
+        x, y, 0.0, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2), *_ZEROS_35, 0.0,
+        vx, 0.0, 0.0, 0.0, 0.0, wz, var_vx, *_ZEROS_35,
+    )  # fmt: skip
+    return bytes(_pad8(out) + body)
+
+
+def _wheel_cdr(o: OdometerSample) -> bytes:
+    return _odometry_cdr(o.t, "odom_distance", (o.distance, 0.0, 0.0), o.speed, 0.0, o.sigma**2)
+
+
+def _truth_cdr(g: GroundTruthPose) -> bytes:
+    return _odometry_cdr(g.t, "world", (g.x, g.y, g.yaw), g.v, g.yaw_rate, 0.0)
+
+
+_FAST_ENCODERS: dict[type, Callable[[Any], bytes]] = {
+    GyroSample: _imu_cdr,
+    OdometerSample: _wheel_cdr,
+    GroundTruthPose: _truth_cdr,
 }

@@ -204,3 +204,23 @@ def test_direct_decoding_rejects_a_message_of_the_wrong_size():
             _FAST_DECODERS[msgtype](raw[:-8], topic)
         with pytest.raises(ValueError, match="does not match"):
             _FAST_DECODERS[msgtype](raw + bytes(8), topic)
+
+
+def test_direct_encoding_gives_the_bytes_rosbags_serialises():
+    from radarslam.datasets import messages as M
+    from radarslam.datasets.rosbag import _FAST_ENCODERS
+    from radarslam.types import GroundTruthPose, GyroSample, OdometerSample
+
+    store = M.typestore()
+    factory = M.MessageFactory(store)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        t, a, b, c = rng.uniform(0.0, 2e9), *rng.normal(0.0, 10.0, 3)
+        for record in (
+            GyroSample(t, a, abs(b)),
+            OdometerSample(t, abs(a), b, abs(c)),
+            GroundTruthPose(t, a, b, float(np.angle(np.exp(1j * c))), abs(a), b),
+        ):
+            msgtype, msg = factory.to_message(record)
+            expected = bytes(store.serialize_cdr(msg, msgtype))
+            assert _FAST_ENCODERS[type(record)](record) == expected
