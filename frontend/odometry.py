@@ -3,8 +3,9 @@
 Per scan: polar power -> intensity above the noise floor -> Cartesian map -> Radon-Fourier
 signature.
 Per pair: rotation from the signatures, de-rotation of the current scan, translation by phase
-correlation. The covariance grows as the correlation peaks weaken; a pair whose peaks are too weak
-(flat correlation, empty or featureless scan) is flagged invalid rather than given zeros.
+correlation, then the rotation refined on rings of the maps about the previous sensor. The
+covariance grows as the correlation peaks weaken; a pair whose peaks are too weak (flat
+correlation, empty or featureless scan) is flagged invalid rather than given zeros.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from scipy import fft as sfft
 from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache, rotate_polar
 from frontend.rotation import (
+    RingCorrelator,
     RotationEstimate,
     RotationEstimator,
     RotationMethod,
@@ -46,6 +48,7 @@ class OdometryParams:
     window: Window = Window.HANN  # range FFT window for beat-signal scans
     deskew: bool = True  # move every ray to the scan time using the previous motion estimate
     translation_binning: int = 1  # correlate translation on a map binned by this factor per side
+    refine_rotation: bool = True  # correct the signature's angle on the aligned maps' rings
 
     @property
     def n_pixels(self) -> int:
@@ -71,6 +74,8 @@ class _Frame:
     range_resolution: float
     range_offset: float
     image_hat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # windowed map spectrum
+    rings_hat: np.ndarray = field(default_factory=lambda: np.zeros(0))  # azimuth spectra of rings
+    translation_map: np.ndarray = field(default_factory=lambda: np.zeros(0))  # kept for rings
     signature: np.ndarray = field(default_factory=lambda: np.zeros(0))
     empty: bool = True
 
@@ -145,6 +150,7 @@ class RadarOdometry:
         self.translation = TranslationCorrelator(
             radial_taper(self.p.n_pixels // tb), self.p.cell_size * tb
         )
+        self.rings = RingCorrelator(self.p.n_pixels // tb, self.p.cell_size * tb)
         self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
         self.previous: _Frame | None = None
         self.velocity = STILL
@@ -198,7 +204,11 @@ class RadarOdometry:
     def _draw(self, frame: _Frame) -> _Frame:
         """Map, translation spectrum and rotation signature of a frame at its velocity."""
         image = self._map(frame)
-        frame.image_hat = self.translation.spectrum(bin_image(image, self.p.translation_binning))
+        translation_map = bin_image(image, self.p.translation_binning)
+        frame.image_hat = self.translation.spectrum(translation_map)
+        if self.p.refine_rotation:
+            frame.rings_hat = self.rings.rings(translation_map)
+            frame.translation_map = translation_map
         frame.signature = self.rotation.signature(bin_image(image, self.binning))
         frame.empty = not np.any(image)
         return frame
@@ -252,6 +262,8 @@ class RadarOdometry:
             yaw = undistort_yaw(rot.angle, antenna_direction(cur.azimuths))
         derotated = bin_image(self._map(cur, yaw), self.p.translation_binning)
         trans = self.translation.estimate(prev.image_hat, derotated)
+        if self.p.refine_rotation:
+            yaw = self._refined_yaw(prev, cur, yaw, trans)
         quality = min(rot.psr, trans.psr)
         valid = bool(
             not (prev.empty or cur.empty) and np.isfinite(quality) and quality >= self.p.min_psr
@@ -260,6 +272,25 @@ class RadarOdometry:
         rel = RelativePose(prev.t, cur.t, trans.dx, trans.dy, yaw, cov, quality, valid)
         self._remember(PairDiagnostics(rel, rot, trans, self.translation.cell_size))
         return rel
+
+    def _refined_yaw(
+        self, prev: _Frame, cur: _Frame, yaw: float, trans: TranslationEstimate
+    ) -> float:
+        """The yaw from rings about the previous sensor in both maps as drawn, if it is clear and
+        close to `yaw` (a far one means a wrong translation misaligned the rings).
+
+        The current map's own rings are used, not the de-rotated map's: de-rotation blends
+        neighbouring rays by the fraction of a ray the angle falls on, which biases the angle.
+        """
+        c, s = np.cos(yaw), np.sin(yaw)
+        origin = (-(c * trans.dx + s * trans.dy), s * trans.dx - c * trans.dy)  # R(-yaw)(-d)
+        ring = self.rings.estimate(prev.rings_hat, self.rings.rings(cur.translation_map, origin))
+        refined = ring.angle
+        if prev.velocity == STILL and cur.velocity == STILL:
+            refined = undistort_yaw(refined, antenna_direction(cur.azimuths))
+        if ring.psr < self.p.min_psr or abs(refined - yaw) > self.rings.grid.max_residual:
+            return yaw
+        return refined
 
     def _remember(self, registration: PairDiagnostics) -> None:
         if self._registrations and self._registrations[-1].pair.t1 != registration.pair.t1:

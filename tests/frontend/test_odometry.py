@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from frontend.odometry import RadarOdometry, antenna_direction
+from frontend.odometry import OdometryParams, RadarOdometry, antenna_direction
 from sim.motion import MotionParams, MotionSegment, simulate_motion
 from sim.radar import K2PI, NAVTECH, PanoramicRadar
 from sim.scenarios import BuildContext, ScenarioName, build_scenario
@@ -15,9 +15,9 @@ def relative_truth(traj, t0, t1):
     return c * (x1 - x0) + s * (y1 - y0), -s * (x1 - x0) + c * (y1 - y0), a1 - a0
 
 
-def run(scene, traj, n_scans, params=K2PI):
+def run(scene, traj, n_scans, params=K2PI, odometry: OdometryParams | None = None):
     radar = PanoramicRadar(params, scene, traj, seed=5)
-    odo = RadarOdometry()
+    odo = RadarOdometry(odometry)
     out = []
     for k in range(n_scans):
         rel = odo.process(radar.scan(k))
@@ -86,3 +86,19 @@ def test_fast_driving_is_recovered_by_the_speed_guesses(natural_scene):
         assert rel.dx == pytest.approx(dx, abs=0.3)
         assert rel.dy == pytest.approx(dy, abs=0.3)
         assert rel.dyaw == pytest.approx(dyaw, abs=0.01)
+
+
+def test_ring_refinement_improves_the_yaw_while_turning_at_speed(natural_scene):
+    traj = simulate_motion(
+        [MotionSegment(8, 2.5, -0.2)],
+        8,
+        MotionParams(smoothing_s=0),
+        np.random.default_rng(0),
+        (10.0, 5.0, 0.4),
+    )
+    errors = {}
+    for refine in (False, True):
+        pairs = run(natural_scene, traj, 6, odometry=OdometryParams(refine_rotation=refine))
+        errors[refine] = np.array([rel.dyaw - truth[2] for rel, truth in pairs])
+    assert np.max(np.abs(errors[True])) < 1.5e-3
+    assert np.mean(np.abs(errors[True])) < 0.85 * np.mean(np.abs(errors[False]))

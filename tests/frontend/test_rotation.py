@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from frontend.rotation import RotationEstimator, RotationMethod, radial_taper
+from frontend.rotation import RingCorrelator, RotationEstimator, RotationMethod, radial_taper
 from tests.frontend.synthetic import GRID, render, seen_from, world_points
 
 
@@ -77,3 +77,34 @@ def test_undistort_yaw_inverts_the_revolution_stretch(direction, yaw):
 
     map_yaw = yaw / (1 + direction * yaw / (2 * np.pi))
     assert undistort_yaw(map_yaw, direction) == pytest.approx(yaw, rel=1e-12)
+
+
+def rings_about_previous_sensor(dx: float, dy: float, yaw: float, seed: int, miss=(0.0, 0.0)):
+    """Ring spectra of the previous map and of the current one about the previous sensor (which
+    sits at R(-yaw)(-d) in the current frame), that place missed by `miss` metres."""
+    points = world_points(seed)
+    before, after = render(points), render(seen_from(points, dx, dy, yaw))
+    c, s = np.cos(yaw), np.sin(yaw)
+    origin = (-(c * dx + s * dy) + miss[0], s * dx - c * dy + miss[1])
+    rings = RingCorrelator(GRID.n_pixels, GRID.cell_size)
+    return rings, rings.rings(before), rings.rings(after, origin)
+
+
+@pytest.mark.parametrize("dx, dy, yaw", [(1.3, -0.4, 0.0123), (3.0, 0.5, -0.2), (0.0, 0.0, 0.6)])
+def test_rings_give_the_yaw_of_translated_maps_finer_than_the_signature(dx, dy, yaw):
+    rings, before, after = rings_about_previous_sensor(dx, dy, yaw, seed=7)
+    r = rings.estimate(before, after)
+    assert r.angle == pytest.approx(yaw, abs=2e-4)  # the signature is off by 3e-4..6e-4 here
+    assert r.psr > 20
+
+
+def test_rings_about_the_wrong_place_have_no_clear_peak():
+    """What the odometry's fallback relies on: a wrong translation gives a weak ring peak."""
+    rings, before, after = rings_about_previous_sensor(2.0, 1.0, 0.004, seed=8, miss=(8.0, -6.0))
+    assert rings.estimate(before, after).psr < 6.0
+
+
+def test_rings_off_the_map_are_zero():
+    rings = RingCorrelator(GRID.n_pixels, GRID.cell_size)
+    far = rings.rings(np.ones((GRID.n_pixels, GRID.n_pixels), np.float32), (1e3, 0.0))
+    assert not np.any(far)
