@@ -51,7 +51,10 @@ LATERAL_SIGMA = 0.02  # m
 # ill-conditioned next to the radar's mm-level factors.
 WEAK_MOTION_SIGMAS = (0.5, 0.5, 0.2)
 FIRST_POSE_SIGMAS = (1e-3, 1e-3, 1e-3)
-ANCHORED_POSE_SIGMAS = (10.0, 10.0, 1.0)  # the anchor fit only seeds the frame
+# The anchor fit only seeds the frame, loosely; but a yaw sigma of 1 rad under the stiff relative
+# yaw of a 4 Hz radar and gyro (2e-4 rad per keyframe) made iSAM2's Cholesky call the system
+# indeterminate. 0.3 rad is still several times the heading error of a fit over the held fixes.
+ANCHORED_POSE_SIGMAS = (10.0, 10.0, 0.3)
 BATCH_POSE_VARIANCES = (0.25, 0.25, 0.01)  # pose uncertainty assumed for association in batch
 MAX_HELD_KEYFRAMES = 300  # keyframes waiting for a GNSS anchor before giving up on GNSS
 MIN_ANCHOR_FIXES = 5

@@ -327,3 +327,29 @@ def test_pending_factors_are_invisible_until_update():
     assert graph.estimate_pose(0) == pytest.approx((1.0, 2.0, 0.0))
     assert graph.pose_ids() == [0]
     assert graph.last_update_seconds >= 0.0
+
+
+def _anchored_start(yaw_sigma: float) -> None:
+    """The first GNSS-anchored pose, then a 4 Hz radar pair and gyro increment (a Navtech run's
+    numbers: a stiff relative yaw against a loose absolute one)."""
+    from backend.graph import Kernel, PoseGraph
+
+    graph = PoseGraph()
+    start = (-3.95, 2.17, -0.0167)
+    graph.insert_pose(0, start)
+    graph.add_prior(0, start, (10.0, 10.0, yaw_sigma))
+    graph.add_gnss(0, (-2.45, 1.93), np.eye(2) * 4.0)
+    graph.update()
+    graph.insert_pose(1, (-3.55, 2.16, -0.0167))
+    cov = np.diag(np.square([0.0019, 0.0019, 0.00118]))
+    graph.add_odometry(0, 1, (0.3954, 0.0, 0.00026), cov, Kernel.HUBER)
+    graph.add_gyro(0, 1, -7.5e-5, 2.3e-4**2)
+    graph.update()
+
+
+def test_anchored_first_pose_keeps_the_system_solvable():
+    from backend.slam import ANCHORED_POSE_SIGMAS
+
+    _anchored_start(ANCHORED_POSE_SIGMAS[2])  # no "indeterminate linear system"
+    with pytest.raises(RuntimeError, match="Indeterminate"):
+        _anchored_start(1.0)  # the old 1 rad: Cholesky gives up on a 2e7 stiffness ratio
