@@ -21,6 +21,13 @@ Design choices
   at rel.t1 for the next pair.
 - Every update is Mahalanobis-gated (chi-square at `gate_probability`); per sensor the filter counts
   accepted / rejected / skipped updates and keeps the last NIS and a bounded NIS history.
+- Sensor faults that pass the per-update gate: GNSS fixes whose mean innovation over
+  `gnss_bias_window` is beyond the gate share an offset the receiver does not report (multipath)
+  and are held out until a window looks unbiased again (`_BiasMonitor`); the odometer's scale
+  error is measured against each radar pair, and one that persists beyond the model's correlation
+  time becomes the variance of its correlated error (`_check_slip`); one-way radar yaw
+  innovations widen the gyro bias, or the turn rate when no gyro drives the heading
+  (`_check_heading_run`). Without the gyro the yaw acceleration noise is that of a headland turn.
 - Late measurements (t earlier than the filter time, within `max_lag`) are shifted to the filter
   time by the filter's own propagated motion since then (a dead-reckoned chain kept for `max_lag`
   seconds, unaffected by update jumps); older ones are skipped and counted.
@@ -76,6 +83,15 @@ STEP_ROUNDING = 1e-9
 TWO_PI = 2.0 * math.pi
 ODOMETER_INTERVAL = 0.02  # s: assumed before the second odometer sample (50 Hz)
 MIN_ODOMETER_INTERVAL = 1e-3  # s: guards the variance against duplicate timestamps
+ODOMETER_TRAVEL_SPAN = 10.0  # s of odometer travel kept to compare with radar pairs
+MAX_ODOMETER_GAP = 0.5  # s: a longer silence restarts the travel record
+# a sensor held out for a bias is readmitted on a consistent window this full (share of the span)
+READMIT_SHARE = 0.5
+# a bias is only suspected while most of the window's fixes pass the gate (see _gnss_biased)
+MAX_GATED_SHARE = 0.6
+READMIT_PROBABILITY = 0.95  # chi-square quantile the window's mean NIS must be below to clear
+SLIP_SPAN_TOLERANCE = 0.1  # share of odometer_slip_persistence that pair timing may be off
+MIN_PAIR_TRAVEL_SIGMAS = 10.0  # a radar pair measures the odometer scale once it moved this far
 
 
 class Sensor(StrEnum):
@@ -95,6 +111,7 @@ class SkipReason(StrEnum):
     CLONE_MISMATCH = "clone_mismatch"  # rel.t0 differs from the held clone's time
     INVALID = "invalid"  # RelativePose.valid is False, or a non-finite input
     SINGULAR = "singular"  # innovation covariance not positive definite
+    BIASED = "biased"  # GNSS fixes that share an offset the receiver does not report
 
 
 @dataclass(frozen=True)
@@ -102,7 +119,12 @@ class EkfParams:
     """Noise densities are per sqrt(s) (continuous white noise); sigmas are 1-sigma."""
 
     accel_noise: float = 0.5  # m/s^2/sqrt(Hz) on dv/dt
-    yaw_accel_noise: float = 0.05  # rad/s^2/sqrt(Hz) on d(yaw_rate)/dt
+    yaw_accel_noise: float = 0.05  # rad/s^2/sqrt(Hz) on d(yaw_rate)/dt while the gyro reports
+    # Without the gyro nothing measures the rate, and a headland turn reaches ~0.5 rad/s within
+    # about a second: at 0.05 the radar pairs of a turn were gated out and the heading was lost
+    # (all_but_radar: NEES in bounds 88-91 % -> 92-95 %, ATE 0.94 -> 0.68 m).
+    unmeasured_yaw_accel_noise: float = 0.3  # rad/s^2/sqrt(Hz), after gyro_silence s without it
+    gyro_silence: float = 0.5  # s
     bias_random_walk: float = 1e-4  # rad/s/sqrt(s) on d(bias)/dt
     position_noise: float = 0.02  # m/sqrt(s) on x and y (slip, model error)
     # Wheel speed errors that do not average out (scale error, slip): a relative speed error this
@@ -112,7 +134,11 @@ class EkfParams:
     # the NEES inside its 95 % bounds from 63-65 % of the time to 97-98 %, and ATE 0.24 -> 0.12 m.
     odometer_scale_sigma: float = 0.03
     odometer_error_time: float = 2.0  # s
+    # a scale error of one sign seen over this long by the radar is a slip beyond the model
+    odometer_slip_persistence: float = 3.0  # s
     bias_step_run: int = 2  # radar yaw innovations beyond the gate, one way, that mean a step
+    # GNSS fixes over this span whose mean innovation is beyond the gate share a bias (multipath)
+    gnss_bias_window: float = 2.0  # s
     bias_step_sigma: float = 0.05  # rad/s: how far a gyro bias may have stepped
     initial_position_sigma: float = 10.0  # m
     initial_yaw_sigma: float = 0.2  # rad
@@ -204,16 +230,19 @@ def motion_model(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return new, f
 
 
-def process_noise(x: np.ndarray, dt: float, params: EkfParams) -> np.ndarray:
+def process_noise(
+    x: np.ndarray, dt: float, params: EkfParams, yaw_accel_noise: float | None = None
+) -> np.ndarray:
     """Discrete Q over the core state for one step of dt.
 
     White acceleration acts along the heading on (position, v), white yaw acceleration on
     (yaw, yaw_rate) — each pair gets q * [[dt^3/3, dt^2/2], [dt^2/2, dt]] — plus a position noise
-    on x, y and a random walk on the bias.
+    on x, y and a random walk on the bias. yaw_accel_noise defaults to the params' one.
     """
     q = np.zeros((N_CORE, N_CORE))
     c, s = math.cos(x[IYAW]), math.sin(x[IYAW])
-    qa, qw = params.accel_noise**2, params.yaw_accel_noise**2
+    yaw_accel = params.yaw_accel_noise if yaw_accel_noise is None else yaw_accel_noise
+    qa, qw = params.accel_noise**2, yaw_accel**2
     slip = params.position_noise**2 * dt
     pos, cross = qa * dt**3 / 3.0, qa * dt**2 / 2.0
     q[IX, IX], q[IY, IY] = pos * c * c + slip, pos * s * s + slip
@@ -360,6 +389,107 @@ class _MotionChain:
         return None if then is None else between(then, self.pose[-1])
 
 
+class _BiasMonitor:
+    """Recent innovations of a sensor: a bias that every single measurement passes the gate with.
+
+    A consistent filter's innovations have zero mean. Over a short window the state error is
+    nearly common to all of them while independent measurement noise averages down, so their mean
+    has covariance H P H^T + mean(R) / n; a mean beyond the chi-square gate of that covariance is
+    an offset the sensor does not report (GNSS multipath). The state changes the window's applied
+    updates made are kept, so that the filter can own up to what the bias already moved.
+    """
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self.suspect = False  # the sensor is held out until its window is consistent again
+        self._innovations: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._corrections: deque[tuple[float, np.ndarray]] = deque()
+        self._passed: deque[tuple[float, bool]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._innovations)
+
+    @property
+    def extent(self) -> float:
+        """Time from the oldest to the newest innovation held (s)."""
+        return self._innovations[-1][0] - self._innovations[0][0] if self._innovations else 0.0
+
+    def observe(self, t: float, y: np.ndarray, r: np.ndarray) -> None:
+        self._innovations.append((t, y, r))
+        _prune(self._innovations, t - self.span)
+
+    def count(self, t: float, in_gate: bool) -> None:
+        """Every measurement, whether it passed the per-update gate."""
+        self._passed.append((t, in_gate))
+        _prune(self._passed, t - self.span)
+
+    @property
+    def gated_share(self) -> float:
+        """Share of the window's measurements that failed the per-update gate."""
+        return sum(not ok for _, ok in self._passed) / max(len(self._passed), 1)
+
+    def forget(self) -> None:
+        """Drop the innovations (a reset or seed moved the state they were taken against); a
+        sensor held out stays so until a new window clears it."""
+        self._innovations.clear()
+        self._corrections.clear()
+        self._passed.clear()
+
+    def applied(self, t: float, change: np.ndarray) -> None:
+        self._corrections.append((t, change))
+        _prune(self._corrections, t - self.span)
+
+    def owed(self) -> np.ndarray:
+        """Sum of the core state changes the window's applied updates made."""
+        return sum((c for _, c in self._corrections), np.zeros(N_CORE))
+
+    def mean_nis(self, hph: np.ndarray) -> float:
+        """NIS of the window's mean innovation (hph: the state part H P H^T, taken as common)."""
+        y = np.mean([y for _, y, _ in self._innovations], axis=0)
+        r = np.mean([r for _, _, r in self._innovations], axis=0)
+        return _nis(y, hph + r / len(self._innovations))
+
+
+def _prune(items: deque, oldest: float) -> None:
+    """Drop the leading (t, ...) entries older than `oldest`."""
+    while items and items[0][0] < oldest:
+        items.popleft()
+
+
+class _OdometerTravel:
+    """Distance the odometer says was driven (trapezoidal speed integral) over the last `span` s."""
+
+    def __init__(self, span: float) -> None:
+        self.span = span
+        self._t: deque[float] = deque()
+        self._distance: deque[float] = deque()
+        self._speed = 0.0
+
+    def add(self, t: float, speed: float) -> None:
+        if self._t and 0.0 <= t - self._t[-1] <= MAX_ODOMETER_GAP:
+            step = 0.5 * (self._speed + speed) * (t - self._t[-1])
+            self._t.append(t)
+            self._distance.append(self._distance[-1] + step)
+        else:  # the first sample, or after a silence: what happened in the gap is unknown
+            self._t.clear()
+            self._distance.clear()
+            self._t.append(t)
+            self._distance.append(0.0)
+        self._speed = speed
+        while len(self._t) > 2 and self._t[0] < t - self.span:
+            self._t.popleft()
+            self._distance.popleft()
+
+    def between(self, t0: float, t1: float) -> float | None:
+        """Distance from t0 to t1; None unless the record covers both (the latest speed may
+        carry it up to MAX_ODOMETER_GAP past the last sample)."""
+        if not self._t or t0 < self._t[0] or t1 > self._t[-1] + MAX_ODOMETER_GAP:
+            return None
+        t, d = np.fromiter(self._t, float), np.fromiter(self._distance, float)
+        end = float(np.interp(t1, t, d)) + self._speed * max(0.0, t1 - t[-1])
+        return end - float(np.interp(t0, t, d))
+
+
 @dataclass
 class _Clone:
     t: float  # nominal time (the relative pose's t0)
@@ -379,8 +509,17 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.params = params if params is not None else EkfParams()
         self.t: float | None = None
         self._odometer_t: float | None = None
+        self._gyro_t: float | None = None  # the latest gyro sample's time
         self._yaw_run: list[float] = []  # the latest gated-out radar yaw innovations (rad)
         self.bias_steps = 0
+        self.turn_rate_steps = 0  # heading runs on radar alone (see _check_heading_run)
+        self.gnss_biases = 0  # GNSS bias onsets seen (see _BiasMonitor)
+        self.odometer_slips = 0  # onsets of odometer scale errors beyond its model
+        self._gnss_bias = _BiasMonitor(self.params.gnss_bias_window)
+        self._travel = _OdometerTravel(ODOMETER_TRAVEL_SPAN)
+        self._odometer_scale_var = self.params.odometer_scale_sigma**2
+        self._slipping = False
+        self._scale_errors: deque[tuple[float, float, float, float]] = deque()  # t0, t1, e, var
         self.x = np.zeros(N_CORE)
         self.P = self.params.initial_covariance()
         self.stats: dict[Sensor, SensorStats] = {s: SensorStats() for s in Sensor}
@@ -403,6 +542,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.t = float(t)
         self._clone = None
         self._chain.restart(t)
+        self._gnss_bias.forget()
 
     def seed(self, estimate: PoseEstimate) -> bool:
         """Replace the pose and its covariance by an external estimate, keeping v, yaw_rate, bias.
@@ -432,6 +572,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         except np.linalg.LinAlgError:
             stats.skipped[SkipReason.SINGULAR] += 1
             return False
+        self._gnss_bias.forget()
         stats.accepted += 1
         return True
 
@@ -481,7 +622,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         """One prediction step of dt seconds: filterpy's predict with this model's F and Q (the
         prior is kept by reference, not copied)."""
         self._dt = dt
-        q = process_noise(self.x, dt, self.params)
+        q = process_noise(self.x, dt, self.params, self._yaw_accel_noise())
         if self.dim_x != N_CORE:
             q, q[:N_CORE, :N_CORE] = np.zeros((self.dim_x, self.dim_x)), q
         self.Q = q
@@ -493,6 +634,13 @@ class FallbackEkf(ExtendedKalmanFilter):
         if self.t is not None:
             self.t += dt
             self._chain.advance(self.t, between(before[POSE], self.x[POSE]))
+
+    def _yaw_accel_noise(self) -> float:
+        """The yaw acceleration noise: small while the gyro measures the rate (see EkfParams)."""
+        p, t, heard = self.params, self.t, self._gyro_t
+        if t is not None and heard is not None and t - heard <= p.gyro_silence:
+            return p.yaw_accel_noise
+        return p.unmeasured_yaw_accel_noise
 
     def predict_x(self, u: object = 0) -> None:
         """Propagate the core state by the constant speed/turn-rate model; the clone stays."""
@@ -528,6 +676,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         h = _selector(self.dim_x, (IW, IB))
         z = np.array([sample.yaw_rate])
         r = np.array([[sample.sigma**2]])
+        self._gyro_t = sample.t
         return self._gated_update(Sensor.GYRO, sample.t, z, h @ self.x, h, r)
 
     def process_odometer(self, sample: OdometerSample) -> bool:
@@ -537,13 +686,15 @@ class FallbackEkf(ExtendedKalmanFilter):
         h = _selector(self.dim_x, (IV,))
         z = np.array([sample.speed])
         r = np.array([[self._odometer_variance(sample)]])
+        self._travel.add(sample.t, sample.speed)
         return self._gated_update(Sensor.ODOMETER, sample.t, z, h @ self.x, h, r)
 
     def _odometer_variance(self, sample: OdometerSample) -> float:
+        """White noise plus the correlated scale error (its variance as last measured, see
+        `_check_slip`), spread so that the information per second is the same at any rate."""
         interval = ODOMETER_INTERVAL if self._odometer_t is None else sample.t - self._odometer_t
         self._odometer_t = sample.t
-        p = self.params
-        correlated = (p.odometer_scale_sigma * sample.speed) ** 2 * p.odometer_error_time
+        correlated = self._odometer_scale_var * sample.speed**2 * self.params.odometer_error_time
         return sample.sigma**2 + correlated / max(interval, MIN_ODOMETER_INTERVAL)
 
     def process_gnss(self, fix: GnssPosition, lever_arm: Sequence[float] | None = None) -> bool:
@@ -554,15 +705,60 @@ class FallbackEkf(ExtendedKalmanFilter):
         motion = self._chain.since(fix.t)
         assert motion is not None  # _advance checked the lag
         then = compose(self.x[POSE], inverse(motion))
-        z = np.array([fix.east, fix.north]) + gnss_h(self.x, arm) - gnss_h(then, arm)
-        return self._gated_update(
-            Sensor.GNSS,
-            fix.t,
-            z,
-            gnss_h(self.x, arm),
-            gnss_jacobian(self.x, arm),
-            np.asarray(fix.covariance, dtype=float),
-        )
+        hx = gnss_h(self.x, arm)
+        z = np.array([fix.east, fix.north]) + hx - gnss_h(then, arm)
+        h = gnss_jacobian(self.x, arm)
+        r = np.asarray(fix.covariance, dtype=float)
+        if self._gnss_biased(fix.t, z - hx, h, r):
+            self._record_held_out(fix.t, z - hx, h @ self.P @ h.T + r)
+            return False
+        before = self.x[:N_CORE].copy()
+        applied = self._gated_update(Sensor.GNSS, fix.t, z, hx, h, r)
+        if applied:
+            change = self.x[:N_CORE] - before
+            change[IYAW] = wrap(change[IYAW])
+            self._gnss_bias.applied(fix.t, change)
+        return applied
+
+    def _record_held_out(self, t: float, y: np.ndarray, s: np.ndarray) -> None:
+        """A fix held out as biased is counted, and its NIS recorded like a rejected update's
+        (the health monitor judges GNSS by these records)."""
+        stats = self.stats[Sensor.GNSS]
+        stats.skipped[SkipReason.BIASED] += 1
+        stats.last_nis = _nis(y, s)
+        stats.history.append(NisRecord(float(t), stats.last_nis, len(y), False))
+
+    def _gnss_biased(self, t: float, y: np.ndarray, h: np.ndarray, r: np.ndarray) -> bool:
+        """Whether the fixes of the last `gnss_bias_window` s that pass the gate share an offset
+        (`_BiasMonitor`): GNSS is held out from its onset until the window's mean is consistent.
+
+        At the onset the state changes that the window's applied fixes made are added to the
+        core covariance: the filter owns up to how far the bias already pulled it."""
+        monitor = self._gnss_bias
+        hph = h @ self.P @ h.T
+        in_gate = _nis(y, hph + r) <= self._gate(len(y))
+        monitor.count(t, in_gate)
+        if not in_gate or monitor.gated_share > MAX_GATED_SHARE:
+            # Gross outliers are the gate's to reject (and to relock after). When most fixes
+            # fail the gate, the filter rather than a bias within the receiver's sigma is off.
+            return False
+        monitor.observe(t, y, r)
+        if len(monitor) < 2:
+            return monitor.suspect
+        nis = monitor.mean_nis(hph)
+        if monitor.suspect:
+            # Cleared only by a window that looks unbiased (hysteresis: the onset needed the gate)
+            # and holds enough fixes to average the noise away.
+            cleared = nis <= chi2.ppf(READMIT_PROBABILITY, len(y))
+            monitor.suspect = not (cleared and monitor.extent >= READMIT_SHARE * monitor.span)
+            return monitor.suspect
+        if nis <= self._gate(len(y)):
+            return False
+        owed = monitor.owed()
+        self.P[:N_CORE, :N_CORE] += np.outer(owed, owed)
+        monitor.suspect = True
+        self.gnss_biases += 1
+        return True
 
     def clone(self, t: float) -> bool:
         """Clone the pose at radar scan time t into the state (replacing any clone held)."""
@@ -705,19 +901,27 @@ class FallbackEkf(ExtendedKalmanFilter):
             self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
             return False
         z, r = _shift_relative(rel, self._clone.offset, motion)
+        self._check_slip(rel)
         h = relative_pose_jacobian(self.x)
         hx = relative_pose_h(self.x)
-        self._check_bias_step(z, hx, h, r)
+        self._check_heading_run(z, hx, h, r, rel)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
 
-    def _check_bias_step(self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray):
-        """Radar yaw innovations beyond the gate, `bias_step_run` in a row and all one way, are a
-        gyro bias step: the bias variance is widened so the filter follows it (its random walk
-        would take hours). Erratic radar outliers (a misjudged U-turn) change sign.
+    def _check_heading_run(
+        self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray, rel: RelativePose
+    ) -> None:
+        """Radar yaw innovations beyond the gate, `bias_step_run` in a row and all one way: the
+        heading turned in a way the filter does not model. Erratic radar outliers (a misjudged
+        U-turn) change sign.
 
-        The heading the wrong bias turned before the step was seen is about the sum of those
-        innovations, and no relative update takes it back: it goes into the yaw variance, so the
-        filter owns up to it until GNSS or landmarks correct the heading."""
+        With the gyro driving the heading over the pair this is a gyro bias step: the bias
+        variance is widened so the filter follows it (its random walk would take hours). Without
+        the gyro, the turn rate itself moved faster than its process noise allows (a headland
+        turn on radar alone): its variance is widened by the rate the innovations imply.
+
+        The heading turned before the run was seen is about the sum of those innovations, and
+        no relative update takes it back: it goes into the yaw variance, so the filter owns up
+        to it until GNSS or landmarks correct the heading."""
         y = wrap(float(z[2] - hx[2]))
         s = float(h[2] @ self.P @ h[2] + r[2, 2])
         if y * y <= self._gate(1) * s:
@@ -725,11 +929,46 @@ class FallbackEkf(ExtendedKalmanFilter):
             return
         self._yaw_run.append(y)
         run = self._yaw_run[-self.params.bias_step_run :]
-        if len(run) == self.params.bias_step_run and len({v > 0 for v in run}) == 1:
+        if len(run) < self.params.bias_step_run or len({v > 0 for v in run}) != 1:
+            return
+        if self._gyro_t is not None and self._gyro_t >= rel.t0:
             self.P[IB, IB] += self.params.bias_step_sigma**2
-            self.P[IYAW, IYAW] += sum(run) ** 2
-            self._yaw_run.clear()
             self.bias_steps += 1
+        else:
+            rate = sum(run) / (len(run) * max(rel.t1 - rel.t0, self.params.max_step))
+            self.P[IW, IW] += rate**2
+            self.turn_rate_steps += 1
+        self.P[IYAW, IYAW] += sum(run) ** 2
+        self._yaw_run.clear()
+
+    def _check_slip(self, rel: RelativePose) -> None:
+        """Measure the odometer's scale error against the radar pair (travel / arc - 1).
+
+        An error that keeps one sign over `odometer_slip_persistence` s, longer than the model's
+        correlation time, is a slip the model does not cover: its square (less the radar's
+        share, the smallest over those pairs) becomes the variance of the odometer's correlated
+        error, so the slipping wheel gives way to the radar instead of locking it out. It falls
+        back once a pair agrees. Shorter slips are left to the model (inflating after them only
+        de-weighted a wheel that already gripped again, and cost accuracy). The distance run
+        before the slip is established is not added to P: on the orchard runs that let biased
+        GNSS back in (everything_degraded NEES in bounds 94 % -> 44 %); GNSS corrects it."""
+        travel = self._travel.between(rel.t0, rel.t1)
+        measured = None if travel is None else _scale_error(rel, travel)
+        if measured is None:
+            return
+        errors = self._scale_errors
+        errors.append((rel.t0, rel.t1, *measured))
+        span = self.params.odometer_slip_persistence
+        _prune(errors, rel.t1 - (1.0 + SLIP_SPAN_TOLERANCE) * span)
+        covered = sum(t1 - t0 for t0, t1, _, _ in errors)
+        one_way = len({e > 0.0 for _, _, e, _ in errors}) == 1
+        excess = min(e * e - var for _, _, e, var in errors)
+        nominal = self.params.odometer_scale_sigma**2
+        slipping = one_way and covered >= (1.0 - SLIP_SPAN_TOLERANCE) * span and excess > nominal
+        if slipping and not self._slipping:
+            self.odometer_slips += 1
+        self._slipping = slipping
+        self._odometer_scale_var = excess if slipping else nominal
 
     def _landmark_update(
         self,
@@ -846,6 +1085,24 @@ def _shift_relative(
     j_left, _ = compose_jacobians(left, motion)
     j = j_left @ j_z
     return compose(left, motion), j @ np.asarray(rel.covariance, dtype=float) @ j.T
+
+
+def _scale_error(rel: RelativePose, travel: float) -> tuple[float, float] | None:
+    """Odometer travel over a radar pair's arc, less one, and the variance the radar's
+    translation covariance gives it; None while the pair is too short to tell."""
+    chord = math.hypot(rel.dx, rel.dy)
+    u = np.array([rel.dx, rel.dy]) / max(chord, 1e-12)
+    chord_var = float(u @ np.asarray(rel.covariance, dtype=float)[:2, :2] @ u)
+    if chord * chord < MIN_PAIR_TRAVEL_SIGMAS**2 * chord_var or chord == 0.0:
+        return None
+    arc = chord * _arc_per_chord(rel.dyaw)
+    return travel / arc - 1.0, chord_var / (chord * chord)
+
+
+def _arc_per_chord(turn: float) -> float:
+    """Arc length over chord length of a circular arc turning by `turn` rad."""
+    half = 0.5 * abs(turn)
+    return half / math.sin(half) if half > 1e-6 else 1.0
 
 
 def _shift_bearing_range(bearing: float, rng: float, motion: np.ndarray) -> np.ndarray:

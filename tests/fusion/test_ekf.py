@@ -15,12 +15,15 @@ from fusion.ekf import (
     IV,
     IW,
     IYAW,
+    MAX_ODOMETER_GAP,
     N_AUGMENTED,
     N_CORE,
     EkfParams,
     FallbackEkf,
     Sensor,
     SkipReason,
+    _arc_per_chord,
+    _OdometerTravel,
     between,
     gnss_h,
     gnss_jacobian,
@@ -547,7 +550,7 @@ def test_predict_and_update_are_filterpys_bit_for_bit(dim):
     reference._set_dim(dim)
     reference._dt = 0.02
     reference.Q = np.zeros((dim, dim))
-    reference.Q[:N_CORE, :N_CORE] = process_noise(x, 0.02, reference.params)
+    reference.Q[:N_CORE, :N_CORE] = process_noise(x, 0.02, reference.params, ekf._yaw_accel_noise())
     ExtendedKalmanFilter.predict(reference)
     ekf.predict(0.02)
     np.testing.assert_array_equal(ekf.x, reference.x)
@@ -604,3 +607,128 @@ def test_a_gyro_bias_step_against_the_radar_widens_the_bias_and_is_followed():
     assert abs(yaw_at_detection.yaw) < 3.0 * np.sqrt(yaw_at_detection.covariance[2, 2])
     assert ekf.bias == pytest.approx(step, abs=0.005)
     assert abs(ekf.pose().yaw) < 0.02
+
+
+GNSS_RATE_DT = 0.2
+RADAR_PAIR_COV = np.diag([1e-4, 1e-4, 1e-6])
+
+
+def drive_straight(
+    ekf: FallbackEkf,
+    t0: float,
+    t1: float,
+    rng: np.random.Generator,
+    gnss_offset: tuple[float, float] | None = (0.0, 0.0),
+    gnss_sigma: float = 0.5,
+    odometer_scale: float = 1.0,
+    radar_dt: float = RADAR_DT,
+) -> None:
+    """Gyro, odometer, radar pairs (one per radar_dt, exact) and GNSS (None: no fix) along x at
+    SPEED from t0 to t1; the odometer reads odometer_scale x the true speed."""
+    n = round((t1 - t0) / GYRO_DT)
+    for k in range(1, n + 1):
+        t = t0 + k * GYRO_DT
+        ekf.process_gyro(GyroSample(t, rng.normal(0.0, 0.002), 0.002))
+        if k % 2 == 0:
+            speed = odometer_scale * SPEED + rng.normal(0.0, 0.02)
+            ekf.process_odometer(OdometerSample(t, SPEED * t, speed, 0.02))
+        if k % round(radar_dt / GYRO_DT) == 0:
+            step = RelativePose(t - radar_dt, t, SPEED * radar_dt, 0.0, 0.0, RADAR_PAIR_COV, 20.0)
+            if ekf.has_clone:
+                ekf.update_relative(step)
+            else:
+                ekf.clone(t)
+        if gnss_offset is not None and k % round(GNSS_RATE_DT / GYRO_DT) == 0:
+            xy = np.array([SPEED * t, 0.0]) + gnss_offset + rng.normal(0.0, gnss_sigma, 2)
+            ekf.process_gnss(GnssPosition(t, xy[0], xy[1], gnss_sigma**2 * np.eye(2)))
+
+
+def straight_truth(t: float) -> np.ndarray:
+    return np.array([SPEED * t, 0.0, 0.0])
+
+
+def test_a_gnss_bias_inside_the_reported_sigma_is_held_out_and_owned_up():
+    """A 3 m offset reported as 0.9 m (3.3 sigma) passes the per-fix gate fix after fix; the
+    mean of the window's innovations does not."""
+    rng = np.random.default_rng(5)
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 20.0, rng)
+    assert ekf.gnss_biases == 0
+    accepted = ekf.stats[Sensor.GNSS].accepted
+    drive_straight(ekf, 20.0, 35.0, rng, gnss_offset=(0.0, 3.0), gnss_sigma=0.9)
+    assert ekf.gnss_biases >= 1
+    assert ekf.stats[Sensor.GNSS].accepted <= accepted + 8  # of 75 fixes
+    assert ekf.stats[Sensor.GNSS].skipped[SkipReason.BIASED] >= 30  # the rest fail the gate
+    # held-out fixes leave their NIS for the health monitor, as rejected ones do
+    recent = [r for r in ekf.stats[Sensor.GNSS].history if r.t > 20.0]
+    assert len(recent) == 75 and sum(r.accepted for r in recent) <= 8
+    assert np.mean([r.nis for r in recent]) > 5.0
+    assert abs(ekf.x[1]) < 1.0  # without the monitor: 4 m
+    assert ekf.nees(straight_truth(35.0)) < chi2.ppf(0.975, 3)
+    accepted = ekf.stats[Sensor.GNSS].accepted
+    drive_straight(ekf, 35.0, 45.0, rng)  # the offset is gone: GNSS comes back
+    assert ekf.stats[Sensor.GNSS].accepted >= accepted + 40
+    assert ekf.nees(straight_truth(45.0)) < chi2.ppf(0.975, 3)
+
+
+def test_unbiased_gnss_is_never_held_out():
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 60.0, np.random.default_rng(6))
+    assert ekf.gnss_biases == 0
+    assert ekf.stats[Sensor.GNSS].n_skipped == 0
+    assert ekf.stats[Sensor.GNSS].accepted == 300
+
+
+def test_a_slipping_odometer_gives_way_to_the_radar():
+    """30 % wheel slip, far beyond the modelled 3 % scale error: the radar (one pair a second, as
+    the orchard radar) keeps the speed instead of being gated out by an over-trusted odometer."""
+    rng = np.random.default_rng(7)
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 10.0, rng, radar_dt=1.0)
+    drive_straight(ekf, 10.0, 40.0, rng, odometer_scale=1.3, radar_dt=1.0)
+    assert ekf.odometer_slips == 1
+    assert ekf.speed == pytest.approx(SPEED, rel=0.03)
+    # gated out only while the error had not yet persisted (odometer_slip_persistence, 3 pairs)
+    assert ekf.stats[Sensor.RADAR].rejected <= 3
+    assert ekf.nees(straight_truth(40.0)) < chi2.ppf(0.975, 3)
+    assert abs(ekf.x[0] - SPEED * 40.0) < 0.5
+    nominal = ekf.params.odometer_scale_sigma**2
+    assert ekf._odometer_scale_var == pytest.approx(0.3**2, rel=0.1)
+    drive_straight(ekf, 40.0, 42.0, rng, radar_dt=1.0)  # the wheels grip again
+    assert ekf._odometer_scale_var == nominal
+
+
+def test_odometer_travel_integrates_speed_and_restarts_after_a_silence():
+    travel = _OdometerTravel(10.0)
+    for k in range(26):
+        travel.add(0.02 * k, 2.0)
+    assert travel.between(0.1, 0.5) == pytest.approx(0.8)
+    assert travel.between(0.3, 0.6) == pytest.approx(0.6)  # carried 0.1 s past the last sample
+    assert travel.between(-0.1, 0.5) is None
+    travel.add(0.5 + 2.0 * MAX_ODOMETER_GAP, 2.0)
+    assert travel.between(0.1, 0.5) is None
+
+
+def test_arc_per_chord_of_a_quarter_circle():
+    assert _arc_per_chord(math.pi / 2) == pytest.approx((math.pi / 2) / math.sqrt(2))
+    assert _arc_per_chord(0.0) == 1.0
+
+
+def test_a_turn_on_radar_alone_is_followed_without_the_gyro():
+    """No gyro: the radar pairs of a 0.5 rad/s turn, begun at once, must not be gated out."""
+    ekf = straight_filter()
+    ekf.clone(0.0)
+    rate, radius = 0.5, SPEED / 0.5
+    for k in range(1, 11):
+        turn = rate if k > 2 else 0.0
+        for t in np.arange(k - 1 + ODOMETER_DT, k + 1e-9, ODOMETER_DT):
+            ekf.process_odometer(OdometerSample(float(t), SPEED * t, SPEED, 0.02))
+        step = (
+            (radius * math.sin(turn), radius * (1.0 - math.cos(turn)), turn)
+            if turn
+            else (SPEED, 0.0, 0.0)
+        )
+        ekf.update_relative(RelativePose(k - 1.0, float(k), *step, RADAR_PAIR_COV, 20.0))
+    assert ekf.stats[Sensor.RADAR].rejected <= 1
+    assert ekf.yaw_rate == pytest.approx(rate, abs=0.05)
+    assert wrap_angle(ekf.pose().yaw - 8 * rate) == pytest.approx(0.0, abs=0.02)
