@@ -262,10 +262,10 @@ def _bilinear_taps(rows: np.ndarray) -> tuple[np.ndarray, ...]:
 def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> np.ndarray:
     """map_coordinates(polar, [pos, f], order=1, mode="grid-wrap"), masked to 0 off the bins."""
     n, n_bins = shape
-    ok = f >= 0
-    ok &= f <= n_bins - 1
-    pos[~ok] = 0.0  # safe indices off the bins
-    f[~ok] = 0.0
+    off = f < 0
+    off |= f > n_bins - 1
+    pos[off] = 0.0  # safe indices off the bins
+    f[off] = 0.0
     # grid-wrap of the position into (-1, n), on the few pixels outside [0, n - 1].
     low = pos < 0
     pos[low] += n * (np.trunc((-1 - pos[low]) / n) + 1)
@@ -277,15 +277,12 @@ def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> n
     row *= n_bins + 1
     row += col
     k = row.astype(np.intp)  # exact: small integers
-    # Two linear blends along range, then one across the rays.
-    near = taps[1][k] - taps[0][k]
-    near *= t_col
-    near += taps[0][k]
-    far = taps[3][k] - taps[2][k]
-    far *= t_col
-    far += taps[2][k]
+    # Two linear blends along range, then one across the rays; each tap is gathered once.
+    near, far = taps[0][k], taps[2][k]
+    near += t_col * (taps[1][k] - near)
+    far += t_col * (taps[3][k] - far)
     far -= near
     far *= t_row
     far += near
-    far[~ok] = 0.0
+    far[off] = 0.0
     return far

@@ -198,8 +198,8 @@ class RingCorrelator:
     def rings(self, image: np.ndarray, origin: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         """Azimuth spectrum (rfft, harmonics up to the band's) of the image on rings about
         `origin` (x, y in m), sampled bilinearly and 0 off the map."""
-        flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
         if origin == (0.0, 0.0):
+            flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
             samples = (self.centred @ flat).reshape(self.rows.shape)
         else:
             rows = self.rows32 - np.float32(origin[0] / self.cell)
