@@ -121,6 +121,21 @@ def bin_image(image: np.ndarray, b: int) -> np.ndarray:
     return total * np.float32(1.0 / (b * b))
 
 
+def pool_range(
+    level: np.ndarray, dr: float, range_offset: float, factor: int
+) -> tuple[np.ndarray, float, float]:
+    """Mean over groups of `factor` range bins (a last partial group is dropped), with the new bin
+    size and the centre range of the first group."""
+    if factor == 1:
+        return level, dr, range_offset
+    n = level.shape[1] // factor
+    total = level[:, 0 : n * factor : factor].copy()
+    for k in range(1, factor):
+        total += level[:, k : n * factor : factor]  # strided adds: faster than reshape-mean
+    total *= np.float32(1.0 / factor)
+    return total, dr * factor, range_offset + dr * (factor - 1) / 2
+
+
 def antenna_direction(azimuths: np.ndarray) -> int:
     """+1 if the antenna turns counter-clockwise (azimuth grows with ray index), else -1."""
     return 1 if np.sum(np.diff(np.unwrap(azimuths))) > 0 else -1
@@ -155,6 +170,7 @@ class RadarOdometry:
         self.previous: _Frame | None = None
         self.velocity = STILL
         self._registrations: list[PairDiagnostics] = []  # of the latest scan (retries included)
+        self._groups: tuple[tuple, np.ndarray] = ((), np.zeros(0, np.int32))
 
     def _map(self, frame: _Frame, rotation: float = 0.0) -> np.ndarray:
         """Cartesian map of a frame, de-skewed when its velocity is known, drawn rotated by phi."""
@@ -167,37 +183,76 @@ class RadarOdometry:
             frame.range_offset, frame.velocity, rotation,
         )  # fmt: skip
 
-    def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float]:
-        """Polar intensity (dB above the noise floor, near range masked) and its bin size."""
-        if scan.power is not None and scan.encoding is PowerEncoding.DB_U8:
-            level, dr = self._u8_intensity(scan), scan.range_resolution
-        else:
-            if scan.beat is not None:
-                assert scan.fmcw is not None
-                power, dr = beat_to_power(scan.beat, scan.fmcw, self.p.max_range, self.p.window)
-                db = 10.0 * np.log10(np.maximum(power, 1e-6))
-            else:
-                db, dr = scan.power_db(), scan.range_resolution
-            floor = np.median(db[:, ::NOISE_FLOOR_STRIDE]) + self.p.floor_db
-            level = np.clip(db - floor, 0.0, None).astype(np.float32)
-        ranges = scan.range_offset + dr * np.arange(level.shape[1])
-        level[:, ranges < self.p.min_range] = 0.0
-        return level, dr
+    def intensity(self, scan: PolarScan) -> tuple[np.ndarray, float, float]:
+        """Polar intensity (dB above the noise floor, near range masked) over the bins the map
+        reaches, averaged along range in groups about one map cell long; with the range step and
+        the range of the first bin.
 
-    def _u8_intensity(self, scan: PolarScan) -> np.ndarray:
-        """The same intensity for 8-bit log scans through a 256-entry table (the hot path)."""
+        Averaging first lets a map cell much coarser than the range bins see every bin (a bilinear
+        sample would skip most), and keeps the resampling small.
+        """
+        if scan.power is not None and scan.encoding is PowerEncoding.DB_U8:
+            return self._u8_intensity(scan)
+        if scan.beat is not None:
+            assert scan.fmcw is not None
+            power, dr = beat_to_power(scan.beat, scan.fmcw, self.p.max_range, self.p.window)
+            db = 10.0 * np.log10(np.maximum(power, 1e-6))
+        else:
+            db, dr = scan.power_db(), scan.range_resolution
+        floor = np.median(db[:, ::NOISE_FLOOR_STRIDE]) + self.p.floor_db
+        n = self._bins_in_map(db.shape[1], dr, scan.range_offset)
+        level = np.clip(db[:, :n] - floor, 0.0, None).astype(np.float32)
+        level[:, : self._near_bins(dr, scan.range_offset)] = 0.0
+        return pool_range(level, dr, scan.range_offset, self._pooling(dr))
+
+    def _pooling(self, dr: float) -> int:
+        return max(1, int(self.p.cell_size / dr + 1e-6))
+
+    def _near_bins(self, dr: float, range_offset: float) -> int:
+        """Bins closer than the near-range mask."""
+        return max(0, int(np.ceil((self.p.min_range - range_offset) / dr - 1e-9)))
+
+    def _bins_in_map(self, n_bins: int, dr: float, range_offset: float) -> int:
+        """Bins up to the map's corners, and one more for interpolation."""
+        corner = np.sqrt(2.0) * self.p.max_range + self.p.cell_size
+        return min(n_bins, int(np.ceil((corner - range_offset) / dr)) + 2)
+
+    def _u8_intensity(self, scan: PolarScan) -> tuple[np.ndarray, float, float]:
+        """The same for 8-bit log scans (the hot path), from the codes above the floor only.
+
+        A code c is a dB value lo + a c, so its intensity is a (c - c0) above the floor code c0
+        and 0 below; a group's mean is a (sum of those c - c0 count) / group size. Most bins are
+        noise below the floor, so only the few above are touched.
+        """
         assert scan.power is not None
+        dr, f = scan.range_resolution, self._pooling(scan.range_resolution)
         counts = np.bincount(scan.power[:, ::NOISE_FLOOR_STRIDE].ravel(), minlength=256)
         median_code = int(np.searchsorted(np.cumsum(counts), (counts.sum() + 1) / 2))
         lo, hi = scan.db_range
-        db = lo + np.arange(256, dtype=np.float32) * np.float32((hi - lo) / 255.0)
-        table = np.clip(db - (db[median_code] + self.p.floor_db), 0.0, None).astype(np.float32)
-        return table[scan.power]
+        a = (hi - lo) / 255.0
+        c0 = median_code + self.p.floor_db / a
+        n = self._bins_in_map(scan.n_bins, dr, scan.range_offset) // f
+        codes = np.ascontiguousarray(scan.power[:, : n * f])
+        above = codes >= np.uint8(min(255, np.floor(c0) + 1))  # > c0, compared as bytes
+        above[:, : self._near_bins(dr, scan.range_offset)] = False
+        index = np.flatnonzero(above)
+        group = self._range_groups(codes.shape, f)[index]
+        sums = np.bincount(group, codes.ravel()[index] - c0, codes.shape[0] * n)
+        level = (sums * (a / f)).astype(np.float32).reshape(codes.shape[0], n)
+        return level, dr * f, scan.range_offset + dr * (f - 1) / 2
+
+    def _range_groups(self, shape: tuple[int, int], factor: int) -> np.ndarray:
+        """The pooled bin of every flat polar index (integer division is slow: cached)."""
+        key = (shape, factor)
+        if self._groups[0] != key:
+            rows, cols = np.divmod(np.arange(shape[0] * shape[1], dtype=np.int32), shape[1])
+            self._groups = (key, rows * (shape[1] // factor) + cols // factor)
+        return self._groups[1]
 
     def _frame(self, scan: PolarScan) -> _Frame:
-        polar, dr = self.intensity(scan)
+        polar, dr, range_offset = self.intensity(scan)
         velocity = self.velocity if self.p.deskew else STILL
-        geometry = (dr, scan.range_offset)
+        geometry = (dr, range_offset)
         frame = _Frame(scan.t, polar, scan.azimuths, scan.ray_times, velocity, *geometry)
         return self._draw(frame)
 

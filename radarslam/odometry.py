@@ -18,7 +18,6 @@ from radarslam.trajectory import Trajectory2D, compose, write_tum
 from radarslam.types import PolarScan, PoseEstimate, RelativePose
 from viz.rerun_log import NullSink, Sink
 
-MAX_MAP_PIXELS = 1001
 DEFAULT_MAX_RANGE = 100.0
 CORRELATION_HALF = 64  # cells each side of zero shift logged of the translation surface (129^2)
 
@@ -31,18 +30,13 @@ class OdometryResult:
 
 
 def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> OdometryParams:
-    """Map size from the sensor: at most ~1000 pixels across, no finer than the range bins."""
+    """Map cell from the sensor: the range bin, unless that makes a map much larger than the ~512
+    pixels the correlations need; then ~512 pixels, drawn from range bins averaged to the cell."""
     max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
-    cell = max(scan.range_resolution, 2 * max_range / (MAX_MAP_PIXELS - 1))
-    # Maps much larger than the ~512 pixels the correlations need are binned 2x2 for translation.
-    binning = 2 if 2 * max_range / cell > 1.5 * ROTATION_MAP_PIXELS else 1
-    return OdometryParams(
-        method=method,
-        cell_size=cell,
-        max_range=max_range,
-        deskew=deskew,
-        translation_binning=binning,
-    )
+    cell = scan.range_resolution
+    if 2 * max_range / cell > 1.5 * ROTATION_MAP_PIXELS:
+        cell = 2 * max_range / (ROTATION_MAP_PIXELS - 1)
+    return OdometryParams(method=method, cell_size=cell, max_range=max_range, deskew=deskew)
 
 
 def _n_bins(scan: PolarScan) -> int:

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from frontend.odometry import OdometryParams, RadarOdometry, antenna_direction
+from frontend.odometry import OdometryParams, RadarOdometry, antenna_direction, pool_range
+from radarslam.types import PolarScan, PowerEncoding
 from sim.motion import MotionParams, MotionSegment, simulate_motion
 from sim.radar import K2PI, NAVTECH, PanoramicRadar
 from sim.scenarios import BuildContext, ScenarioName, build_scenario
@@ -102,3 +103,41 @@ def test_ring_refinement_improves_the_yaw_while_turning_at_speed(natural_scene):
         errors[refine] = np.array([rel.dyaw - truth[2] for rel, truth in pairs])
     assert np.max(np.abs(errors[True])) < 1.5e-3
     assert np.mean(np.abs(errors[True])) < 0.85 * np.mean(np.abs(errors[False]))
+
+
+def test_pool_range_averages_bins_and_moves_the_first_centre():
+    level = np.arange(2 * 10, dtype=np.float32).reshape(2, 10)
+    pooled, dr, offset = pool_range(level, 0.05, 0.025, 3)
+    np.testing.assert_allclose(pooled, [[1, 4, 7], [11, 14, 17]])  # the 10th bin is dropped
+    assert dr == pytest.approx(0.15) and offset == pytest.approx(0.075)  # centre of bins 0-2
+
+
+def u8_scan(codes: np.ndarray, dr: float = 0.0438) -> PolarScan:
+    n_rays = codes.shape[0]
+    return PolarScan(
+        t=0.0,
+        azimuths=np.linspace(0, 2 * np.pi, n_rays, endpoint=False),
+        ray_times=np.linspace(0, 0.25, n_rays),
+        range_resolution=dr,
+        range_offset=dr / 2,
+        power=codes,
+        encoding=PowerEncoding.DB_U8,
+        db_range=(-5.0, 65.0),
+    )
+
+
+def test_byte_scans_give_the_float_intensity_pooled_to_the_map_cell():
+    """The sparse byte path must equal the dB table, masked, cropped and pooled by hand."""
+    codes = np.random.default_rng(3).integers(0, 120, (40, 3768)).astype(np.uint8)
+    scan = u8_scan(codes)
+    odo = RadarOdometry(OdometryParams(cell_size=0.39, max_range=100.0))
+    level, dr, offset = odo.intensity(scan)
+    db = -5.0 + codes.astype(np.float64) * 70.0 / 255.0
+    floor = np.median(db[:, ::7]) + odo.p.floor_db
+    want = np.clip(db - floor, 0.0, None)
+    want[:, scan.range_offset + 0.0438 * np.arange(3768) < odo.p.min_range] = 0.0
+    want, want_dr, want_offset = pool_range(want.astype(np.float32), 0.0438, 0.0219, 8)
+    assert dr == pytest.approx(want_dr) and offset == pytest.approx(want_offset)
+    corner_bins = (np.sqrt(2) * 100.0 + 0.39 - 0.0219) / 0.0438
+    assert level.shape == (40, int((np.ceil(corner_bins) + 2) // 8))  # the map's reach only
+    np.testing.assert_allclose(level, want[:, : level.shape[1]], atol=1e-4)
