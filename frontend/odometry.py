@@ -34,6 +34,7 @@ RETRY_PSR = 3.0  # a pair this clear is trusted enough to re-run de-skew with it
 SPEED_GUESSES = (5.0, 10.0, 15.0, 20.0)  # m/s forward, tried when a pair cannot be registered
 NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
 TYPICAL_RANGE = 50.0  # m, where a yaw-rate error is weighed against the map cell
+DESKEW_REACH = 0.1  # share of the range de-skew may look beyond a pixel (10 m at 100 m)
 
 
 @dataclass(frozen=True)
@@ -213,9 +214,10 @@ class RadarOdometry:
         return max(0, int(np.ceil((self.p.min_range - range_offset) / dr - 1e-9)))
 
     def _bins_in_map(self, n_bins: int, dr: float, range_offset: float) -> int:
-        """Bins up to the map's corners, and one more for interpolation."""
-        corner = np.sqrt(2.0) * self.p.max_range + self.p.cell_size
-        return min(n_bins, int(np.ceil((corner - range_offset) / dr)) + 2)
+        """Bins the correlations can see: their window is 0 beyond the inscribed circle, and
+        de-skew reads at most `DESKEW_REACH` further out."""
+        reach = (1.0 + DESKEW_REACH) * self.p.max_range + self.p.cell_size
+        return min(n_bins, int(np.ceil((reach - range_offset) / dr)) + 2)
 
     def _u8_intensity(self, scan: PolarScan) -> tuple[np.ndarray, float, float]:
         """The same for 8-bit log scans (the hot path), from the codes above the floor only.

@@ -138,6 +138,6 @@ def test_byte_scans_give_the_float_intensity_pooled_to_the_map_cell():
     want[:, scan.range_offset + 0.0438 * np.arange(3768) < odo.p.min_range] = 0.0
     want, want_dr, want_offset = pool_range(want.astype(np.float32), 0.0438, 0.0219, 8)
     assert dr == pytest.approx(want_dr) and offset == pytest.approx(want_offset)
-    corner_bins = (np.sqrt(2) * 100.0 + 0.39 - 0.0219) / 0.0438
-    assert level.shape == (40, int((np.ceil(corner_bins) + 2) // 8))  # the map's reach only
+    reach_bins = (1.1 * 100.0 + 0.39 - 0.0219) / 0.0438
+    assert level.shape == (40, int((np.ceil(reach_bins) + 2) // 8))  # what the map can see
     np.testing.assert_allclose(level, want[:, : level.shape[1]], atol=1e-4)
