@@ -250,12 +250,13 @@ def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndar
 
 def _bilinear_taps(rows: np.ndarray) -> tuple[np.ndarray, ...]:
     """Flat float32 views of the four bilinear neighbours (i, j), (i, j+1), (i+1, j), (i+1, j+1)
-    of the rows (the sorted rays with the last before them and the first after), one spare bin
-    each (map_coordinates reads past the last bin with weight 0)."""
+    of the rows (the sorted rays with the last before them and the first after), with two spare
+    zero bins each: map_coordinates reads past the last bin with weight 0, and a sample off the
+    bins is sent to the spares, so it reads 0 from all four taps."""
     n_rows, n_bins = rows.shape
-    table = np.zeros((n_rows, n_bins + 1), np.float32)
+    table = np.zeros((n_rows, n_bins + 2), np.float32)
     table[:, :n_bins] = rows
-    flat, stride = table.ravel(), n_bins + 1
+    flat, stride = table.ravel(), n_bins + 2
     return flat, flat[1:], flat[stride:], flat[stride + 1 :]
 
 
@@ -264,17 +265,15 @@ def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> n
     n, n_bins = shape
     off = f < 0
     off |= f > n_bins - 1
-    pos[off] = 0.0  # safe indices off the bins
-    f[off] = 0.0
-    # grid-wrap of the position into (-1, n), on the few pixels outside [0, n - 1].
-    low = pos < 0
-    pos[low] += n * (np.trunc((-1 - pos[low]) / n) + 1)
-    high = pos > n - 1
-    pos[high] -= n * np.trunc(pos[high] / n)
+    np.copyto(f, np.float32(n_bins), where=off)  # the spare zero bins
+    # grid-wrap of the position into [-1, n): taps row 0 is the last ray, for row -1.
+    if pos.min() <= -1 or pos.max() >= n:
+        out = (pos <= -1) | (pos >= n)
+        pos[out] = np.mod(pos[out] + 1, n) - 1
     row, col = np.floor(pos), np.floor(f)
     t_row, t_col = pos - row, f - col
-    row += 1  # taps row 0 is the last ray, for row -1
-    row *= n_bins + 1
+    row += 1
+    row *= n_bins + 2
     row += col
     k = row.astype(np.intp)  # exact: small integers
     # Two linear blends along range, then one across the rays; each tap is gathered once.
@@ -284,5 +283,4 @@ def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> n
     far -= near
     far *= t_row
     far += near
-    far[off] = 0.0
     return far
