@@ -266,7 +266,10 @@ class RadarOdometry:
         if self.p.refine_rotation:
             frame.rings_hat = self.rings.rings(translation_map)
             frame.translation_map = translation_map
-        frame.signature = self.rotation.signature(bin_image(image, self.binning))
+        if self.binning == self.p.translation_binning:  # one map and one taper: one spectrum
+            frame.signature = self.rotation.signature(translation_map, frame.image_hat)
+        else:
+            frame.signature = self.rotation.signature(bin_image(image, self.binning))
         frame.empty = not np.any(image)
         return frame
 

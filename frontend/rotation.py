@@ -107,17 +107,21 @@ class RotationEstimator:
         harmonic = np.abs(np.fft.fftfreq(g.n_theta) * g.n_theta)
         self.band = harmonic[None, :] <= g.angular_band * np.pi * radius
 
-    def signature(self, image: np.ndarray) -> np.ndarray:
-        """|R^(gamma, theta)| sampled on the (gamma, theta) grid, shape (n_gamma, n_theta)."""
+    def signature(self, image: np.ndarray, spectrum: np.ndarray | None = None) -> np.ndarray:
+        """|R^(gamma, theta)| sampled on the (gamma, theta) grid, shape (n_gamma, n_theta).
+
+        `spectrum`, if the caller has it, is rfft2(image * taper): it saves the 2D FFT.
+        """
         if image.shape != (self.n, self.n):
             raise ValueError(
                 f"map {image.shape} does not match the estimator's {self.n} x {self.n}"
             )
-        tapered = image.astype(np.float32) * self.taper
         if self.method is RotationMethod.RADON_EXPLICIT:
-            polar = self._explicit(tapered)
+            polar = self._explicit(image.astype(np.float32) * self.taper)
         else:
-            magnitude = np.abs(sfft.rfft2(tapered, workers=1))
+            if spectrum is None:
+                spectrum = sfft.rfft2(image.astype(np.float32) * self.taper, workers=1)
+            magnitude = np.abs(spectrum)
             polar = map_coordinates(magnitude, self.coords, order=1, mode="grid-wrap")
         return np.fft.ifft(np.fft.fft(polar, axis=1) * self.band, axis=1).real
 

@@ -108,3 +108,14 @@ def test_rings_off_the_map_are_zero():
     rings = RingCorrelator(GRID.n_pixels, GRID.cell_size)
     far = rings.rings(np.ones((GRID.n_pixels, GRID.n_pixels), np.float32), (1e3, 0.0))
     assert not np.any(far)
+
+
+def test_signature_from_a_given_spectrum_is_the_same():
+    """The front-end passes the translation spectrum (same map, same taper) to save an FFT."""
+    from scipy import fft as sfft
+
+    est = RotationEstimator(RotationMethod.RADON, 64)
+    image = np.random.default_rng(2).random((64, 64)).astype(np.float32)
+    spectrum = sfft.rfft2(image * est.taper)
+    np.testing.assert_array_equal(est.signature(image, spectrum), est.signature(image))
+    assert not np.allclose(est.signature(image, spectrum[::-1]), est.signature(image))
