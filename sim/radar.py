@@ -35,7 +35,7 @@ MIN_RANGE = 0.5  # returns from closer than this are inside the vehicle
 OCCLUSION_CELLS = 1440
 OCCLUSION_TOLERANCE = 0.35  # m: a scatterer is not hidden by its own trunk or wall
 RAY_GROUPS = 8  # rays sharing one occlusion map (k2pi at 10 m/s: 1.25 m of travel)
-RAYS_PER_BLOCK = 8  # rays evaluated against one candidate set
+RAYS_PER_BLOCK = 16  # rays evaluated against one candidate set (the scans do not depend on it)
 # Range-kernel half-widths (native bins) by SNR: a return only needs the side lobes that stay
 # above a tenth of the noise (Hann side lobes: -31 dB at 2.5 bins, -41 at 3.5, -53 at 5.5).
 KERNEL_TIERS = ((30.0, 2), (1e3, 3), (np.inf, 6))
