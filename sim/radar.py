@@ -164,15 +164,18 @@ class RangeKernel:
         fine = (offsets[:, None] * self.OVERSAMPLE + np.arange(self.OVERSAMPLE)[None, :]).ravel()
         self.table = spectrum[fine % n_fft].astype(np.float32)
         self.start = -(self.half_width + 1) * self.OVERSAMPLE
+        self.taps = np.arange(-self.half_width, self.half_width + 1)
+        # Tap j of a target q / OVERSAMPLE of a bin past its bin's start sits at (taps[j] - q /
+        # OVERSAMPLE) bins: the kernel's values per q, so a target needs one row lookup.
+        q = np.arange(self.OVERSAMPLE + 1)[:, None]
+        self.rows = self.table[self.taps[None, :] * self.OVERSAMPLE - self.start - q]
 
     def spread(self, position: np.ndarray, amplitude: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bin indices (P, 2H+1) and powers for targets at fractional bins `position`."""
         base = np.floor(position).astype(np.int64)
-        taps = np.arange(-self.half_width, self.half_width + 1)
-        bins = base[:, None] + taps[None, :]
-        offset = (bins - position[:, None]) * self.OVERSAMPLE
-        index = np.rint(offset).astype(np.int64) - self.start
-        return bins, self.table[index] * amplitude[:, None].astype(np.float32)
+        q = np.rint((position - base) * self.OVERSAMPLE).astype(np.int64)
+        bins = base[:, None] + self.taps[None, :]
+        return bins, self.rows[q] * amplitude[:, None].astype(np.float32)
 
 
 @dataclass
