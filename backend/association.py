@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -188,7 +189,7 @@ def _gated_pairs(
     landmarks: LandmarkMap,
     params: AssociationParams,
 ) -> _Pairs:
-    gate = float(chi2.ppf(params.gate_probability, MEASUREMENT_DOF))
+    gate = _individual_gate(params.gate_probability)
     i, j = _candidates(placed, pose_cov, landmarks, gate, params.max_search_radius)
     nu = placed.xy[i] - landmarks.xy[j]
     a = placed.measurement_cov[i] + landmarks.covariance[j]
@@ -200,6 +201,20 @@ def _gated_pairs(
     b = np.einsum("nji,njk,nk->ni", h, a_inv, nu)
     m = np.einsum("nji,njk,nkl->nil", h, a_inv, h)
     return _Pairs(i[keep], j[keep], d2[keep], nu, a, h, b, m)
+
+
+@lru_cache(maxsize=16)
+def _individual_gate(probability: float) -> float:
+    """chi2 bound on one pairing's d^2 (scipy's ppf costs ~0.2 ms a call: once per value)."""
+    return float(chi2.ppf(probability, MEASUREMENT_DOF))
+
+
+@lru_cache(maxsize=256)
+def _joint_thresholds(probability: float, max_k: int) -> np.ndarray:
+    """chi2 bounds on the joint d^2 of k = 0 .. max_k - 1 pairings (read-only)."""
+    thresholds = chi2.ppf(probability, MEASUREMENT_DOF * np.maximum(np.arange(max_k), 1))
+    thresholds.flags.writeable = False
+    return thresholds
 
 
 def _quadratic_2x2(r: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -217,6 +232,8 @@ class _Hypothesis:
     b: np.ndarray = field(default_factory=lambda: np.zeros(POSE_DOF))
     m: np.ndarray = field(default_factory=lambda: np.zeros((POSE_DOF, POSE_DOF)))
     d2: float = 0.0
+    # (P_H, delta_H) once computed: a hypothesis is tried against many candidate pairs
+    posterior: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
 
 class _JointCompatibility:
@@ -232,7 +249,7 @@ class _JointCompatibility:
         self.pairs = pairs
         self.pose_cov = pose_cov
         max_k = len(np.unique(pairs.obs)) + 1
-        self.thresholds = chi2.ppf(probability, MEASUREMENT_DOF * np.maximum(np.arange(max_k), 1))
+        self.thresholds = _joint_thresholds(probability, max_k)
 
     def threshold(self, k: int) -> float:
         """chi2 bound on the joint d^2 of k pairings."""
@@ -240,10 +257,14 @@ class _JointCompatibility:
 
     def d2_with(self, h: _Hypothesis, index: np.ndarray) -> np.ndarray:
         """Joint d^2 of h plus each of the pairs `index` (one at a time)."""
-        p_h = np.linalg.solve(np.eye(POSE_DOF) + self.pose_cov @ h.m, self.pose_cov)
-        p_h = 0.5 * (p_h + p_h.T)
-        r = self.pairs.nu[index] - self.pairs.h[index] @ (p_h @ h.b)
-        s = self.pairs.a[index] + _sandwich(self.pairs.h[index], p_h)
+        if h.posterior is None:
+            p_h = np.linalg.solve(np.eye(POSE_DOF) + self.pose_cov @ h.m, self.pose_cov)
+            p_h = 0.5 * (p_h + p_h.T)
+            h.posterior = (p_h, p_h @ h.b)
+        p_h, delta = h.posterior
+        jac = self.pairs.h[index]
+        r = self.pairs.nu[index] - jac @ delta
+        s = self.pairs.a[index] + _sandwich(jac, p_h)
         return h.d2 + _quadratic_2x2(r, s)
 
     def extended(self, h: _Hypothesis, p: int, d2: float) -> _Hypothesis:
@@ -408,7 +429,7 @@ class DataAssociator:
     def __init__(self, params: AssociationParams | None = None):
         self.params = params or AssociationParams()
         self._tentatives: list[_Tentative] = []
-        self._gate = float(chi2.ppf(self.params.gate_probability, MEASUREMENT_DOF))
+        self._gate = _individual_gate(self.params.gate_probability)
 
     @property
     def n_tentative(self) -> int:

@@ -24,7 +24,9 @@ from typing import Any
 
 import gtsam
 import numpy as np
+import scipy.sparse as sparse
 from gtsam.symbol_shorthand import L, X
+from scipy.sparse.linalg import splu
 
 # A gyro constrains only the yaw of a relative pose: x/y get a sigma that carries no information.
 GYRO_FREE_SIGMA_M = 1e3
@@ -34,6 +36,10 @@ RELINEARIZE_SKIP = 1  # measured: skip 10 is no faster here, with relinearizatio
 # benchmarks/backend.py with the same accuracy (a far-away variable may relinearize late).
 PARTIAL_RELINEARIZATION_CHECK = True
 LM_MAX_ITERATIONS = 100
+POSE_DIM, POINT_DIM = 3, 2
+_LANDMARK_KEY_0 = L(0)  # L(j) = _LANDMARK_KEY_0 + j: keys of many landmarks without a call each
+_SYMBOL_CHR_SHIFT = 56  # a gtsam Symbol keeps its character in the top byte
+_COVARIANCE_CHUNK = 256  # landmarks per block of right-hand sides in `joint_landmark_marginals`
 
 
 class Kernel(StrEnum):
@@ -195,6 +201,71 @@ def landmark_factor(
     return gtsam.BearingRangeFactor2D(X(i), L(j), gtsam.Rot2.fromAngle(bearing), range_m, noise)
 
 
+def joint_landmark_marginals(graph, values, landmarks: list[int]) -> np.ndarray:
+    """[m, 2, 2] marginal covariances of `landmarks` in `graph` linearized at `values`.
+
+    The numbers gtsam's per-key `marginalCovariance` gives on that linearization (iSAM2 keeps its
+    Bayes tree at its linearization point), from one sparse factorization instead of a walk up
+    the Bayes tree per landmark. Ordered landmarks first, the information matrix is
+    H = [[A, B], [B^T, C]] with A block-diagonal (trees meet poses only, never each other); the
+    marginal of landmark l is A_l^-1 + W_l S^-1 W_l^T, where W = A^-1 B and S = C - B^T W is the
+    poses' marginal information (sparse). Memory is O(poses x chunk), never dense in the map.
+    """
+    keys = np.array(sorted(graph.keys()), dtype=np.uint64)  # sparseJacobian_'s column order
+    kinds = keys >> np.uint64(_SYMBOL_CHR_SHIFT)
+    points = keys[kinds == ord("l")]
+    if np.any(kinds[len(points) :] != ord("x")):
+        raise ValueError("the graph holds keys other than poses X(i) and landmarks L(j)")
+    wanted = _LANDMARK_KEY_0 + np.asarray(landmarks, dtype=np.uint64).reshape(-1)
+    index = np.minimum(np.searchsorted(points, wanted), max(len(points) - 1, 0))
+    if len(wanted) and (len(points) == 0 or np.any(points[index] != wanted)):
+        raise KeyError("a landmark is not in the graph")
+    if len(wanted) == 0:
+        return np.zeros((0, POINT_DIM, POINT_DIM))
+    m = POINT_DIM * len(points)
+    info = _information(graph.linearize(values), m + POSE_DIM * (len(keys) - len(points)))
+    a_inv = np.linalg.inv(_diagonal_blocks_2x2(info[:m, :m]))
+    b = info[:m, m:]
+    w = (sparse.block_diag(list(a_inv), format="csr") @ b).tocsr()  # [2 landmarks, pose dims]
+    schur = (info[m:, m:] - (b.T @ w)).tocsc()
+    # Symmetric: a fill-reducing ordering of S + S^T and diagonal pivots.
+    symmetric = {"SymmetricMode": True}
+    factor = splu(schur, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=symmetric)
+    out = a_inv[index]
+    for start in range(0, len(index), _COVARIANCE_CHUNK):
+        chunk = index[start : start + _COVARIANCE_CHUNK]
+        k = len(chunk)
+        w_chunk = w[(POINT_DIM * chunk[:, None] + np.arange(POINT_DIM)).ravel()]
+        z = factor.solve(w_chunk.T.toarray())  # S^-1 W^T
+        blocks = np.asarray(w_chunk @ z).reshape(k, POINT_DIM, k, POINT_DIM)
+        out[start : start + k] += blocks[np.arange(k), :, np.arange(k), :]
+    return out
+
+
+def _information(linear, n: int) -> sparse.csc_matrix:
+    """J^T J of a linearized graph, columns in sorted key order (the right-hand side dropped)."""
+    rows, cols, entries = linear.sparseJacobian_()  # 1-based; column n + 1 is the rhs
+    cols = cols.astype(np.int64) - 1
+    inside = cols < n
+    jac = sparse.csc_matrix(
+        (entries[inside], (rows[inside].astype(np.int64) - 1, cols[inside])),
+        shape=(int(rows.max(initial=0)), n),
+    )
+    return (jac.T @ jac).tocsc()
+
+
+def _diagonal_blocks_2x2(matrix: sparse.spmatrix) -> np.ndarray:
+    """[n, 2, 2] diagonal blocks of a block-diagonal [2n, 2n] sparse matrix."""
+    diagonal, above, below = matrix.diagonal(0), matrix.diagonal(1), matrix.diagonal(-1)
+    blocks = np.empty((len(diagonal) // 2, 2, 2))
+    blocks[:, 0, 0], blocks[:, 1, 1] = diagonal[0::2], diagonal[1::2]
+    blocks[:, 0, 1], blocks[:, 1, 0] = above[0::2], below[0::2]
+    rebuilt = sparse.block_diag(list(blocks), format="csr")
+    if abs(matrix - rebuilt).sum() != 0.0:
+        raise ValueError("landmarks share a factor: their information is not block-diagonal")
+    return blocks
+
+
 def _isam_params(threshold: float, skip: int, factorization: Factorization, partial_check: bool):
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(threshold)
@@ -223,6 +294,7 @@ class PoseGraph:
             relinearize_threshold, relinearize_skip, factorization, partial_relinearization_check
         )
         self._isam = gtsam.ISAM2(params)
+        self._relinearize_skip = relinearize_skip
         self._pending = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
         self._pending_poses: set[int] = set()
@@ -316,6 +388,10 @@ class PoseGraph:
             result = self._isam.update(self._pending, self._pending_values)
             for _ in range(extra_iterations):
                 result = self._isam.update()
+                # Checking every step, a step that relinearized nothing changed nothing, and the
+                # next one would find the same: the rest are no-ops (about 1 ms each).
+                if self._relinearize_skip == 1 and result.getVariablesRelinearized() == 0:
+                    break
             self.last_reeliminated = result.getVariablesReeliminated()
             self.last_relinearized = result.getVariablesRelinearized()
         else:
@@ -401,6 +477,36 @@ class PoseGraph:
         if self._marginals is None:
             self._marginals = gtsam.Marginals(self._committed()[0], solution)
         return np.asarray(self._marginals.marginalCovariance(L(j)))
+
+    def landmark_covariances(self, js) -> np.ndarray:
+        """[m, 2, 2] world-frame marginal covariances of the landmarks `js`: `landmark_covariance`
+        of each, from one sparse factorization of the committed graph."""
+        js = [int(j) for j in js]
+        for j in js:
+            if j not in self._landmarks:
+                raise KeyError(f"landmark {j} is not in the committed graph")
+        if not js:
+            return np.zeros((0, POINT_DIM, POINT_DIM))
+        solution = self._solution()
+        try:
+            if solution is None:  # iSAM2's marginals are those of its linearization point
+                graph, values = self._isam.getFactorsUnsafe(), self._isam.getLinearizationPoint()
+            else:
+                graph, values = self._committed()[0], solution
+            return joint_landmark_marginals(graph, values, js)
+        except (RuntimeError, ValueError):  # e.g. the factors of a failed update: key by key
+            return np.array([self.landmark_covariance(j) for j in js]).reshape(-1, 2, 2)
+
+    def estimate_landmarks(self, js: np.ndarray) -> np.ndarray:
+        """[m, 2] world positions of the landmarks `js` (`estimate_landmark` of each)."""
+        js = np.asarray(js, dtype=np.int64).reshape(-1)
+        missing = [j for j in js.tolist() if j not in self._landmarks]
+        if missing:
+            raise KeyError(f"landmark {missing[0]} is not in the committed graph")
+        solution = self._solution()
+        at = self._isam.calculateEstimatePoint2 if solution is None else solution.atPoint2
+        keys = (js + _LANDMARK_KEY_0).tolist()
+        return np.array([at(k) for k in keys], dtype=float).reshape(-1, POINT_DIM)
 
     def all_poses(self) -> np.ndarray:
         """[n, 3] (x, y, yaw) of every committed pose, in increasing pose index."""

@@ -159,8 +159,10 @@ class RadarSlam:
         self._gnss_rejected_in_a_row = 0
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
-        self._landmark_sightings: dict[int, int] = {}
-        self._landmark_xy: dict[int, np.ndarray] = {}
+        # By landmark id (ids count up from 0): sightings, and the position as last refreshed
+        # for the association.
+        self._landmark_sightings = np.zeros(0, dtype=int)
+        self._landmark_xy = np.zeros((0, 2))
         self.associations: list[tuple[int, int, int]] = []  # (keyframe, observation, landmark)
         self._loops: list[LoopConstraint] = []  # waiting for their newer keyframe
         self.loops: list[LoopConstraint] = []  # in the graph
@@ -233,9 +235,14 @@ class RadarSlam:
         """Finalise the keyframes the sensor streams have passed by `late_buffer_s`."""
         now = self.now if now is None else now
         out: list[PoseEstimate] = []
-        while self._pending and self._pending[0].t + self.p.late_buffer_s <= now:
+        while self.due(now):
             out += self._finalise(self._pending.popleft())
         return out
+
+    def due(self, now: float | None = None) -> bool:
+        """Whether `advance(now)` has a keyframe to finalise (a cheap check per sample)."""
+        now = self.now if now is None else now
+        return bool(self._pending) and self._pending[0].t + self.p.late_buffer_s <= now
 
     def finish(self) -> list[PoseEstimate]:
         out = self.advance(math.inf)
@@ -516,7 +523,9 @@ class RadarSlam:
             landmark = self.counters.landmarks
             self.counters.landmarks += 1
             self.graph.insert_landmark(landmark, new.xy)
-            self._landmark_xy[landmark] = np.asarray(new.xy, dtype=float)
+            xy = np.asarray(new.xy, dtype=float).reshape(1, 2)
+            self._landmark_xy = np.concatenate([self._landmark_xy, xy])
+            self._landmark_sightings = np.append(self._landmark_sightings, 0)
             for keyframe, obs in new.sightings:
                 self._add_tree_factor(self._keyframe(keyframe, kf), obs, landmark)
 
@@ -532,7 +541,7 @@ class RadarSlam:
             kf.index, landmark, float(t.bearing[obs]), float(t.range[obs]), t.covariance[obs],
             self.p.landmark_kernel,
         )  # fmt: skip
-        self._landmark_sightings[landmark] = self._landmark_sightings.get(landmark, 0) + 1
+        self._landmark_sightings[landmark] += 1
         self.associations.append((kf.index, obs, landmark))
         self.observed[kf.index] = t
         self.counters.landmark_factors += 1
@@ -567,11 +576,16 @@ class RadarSlam:
         old = np.array(self.graph.estimate_pose(loop.i))
         predicted = between(old, guess)
         rotation = _frame_rotation_3(old[2])
-        prior = rotation.T @ (self._covariance_of(loop.i) + pose_cov) @ rotation
-        cov = LOOP_GATE_INFLATION * prior + loop.covariance
         error = np.array(loop.delta) - predicted
         error[2] = wrap_angle(error[2])
-        return float(error @ np.linalg.solve(cov, error)) <= LOOP_GATE
+        known = LOOP_GATE_INFLATION * (rotation.T @ pose_cov @ rotation) + loop.covariance
+        # The old pose's marginal costs an iSAM2 walk from its clique to the root (tens of ms
+        # deep in the tree) and only adds to the covariance, so it only lowers d^2: a loop that
+        # passes the gate without it passes with it.
+        if _mahalanobis2(error, known) <= LOOP_GATE:
+            return True
+        old_cov = LOOP_GATE_INFLATION * (rotation.T @ self._covariance_of(loop.i) @ rotation)
+        return _mahalanobis2(error, known + old_cov) <= LOOP_GATE
 
     def _covariance_of(self, i: int) -> np.ndarray:
         if self.p.mode is Mode.ONLINE:
@@ -591,21 +605,16 @@ class RadarSlam:
 
     def _landmark_map(self, guess: np.ndarray) -> LandmarkMap:
         """Trees within LANDMARK_RADIUS of the vehicle, at their current estimates."""
-        ids = [
-            j
-            for j, xy in self._landmark_xy.items()
-            if np.hypot(*(xy - guess[:2])) < LANDMARK_RADIUS
-        ]
-        if not ids:
+        known = self._landmark_xy
+        near = np.hypot(known[:, 0] - guess[0], known[:, 1] - guess[1]) < LANDMARK_RADIUS
+        ids = np.flatnonzero(near)
+        if not len(ids):
             return LandmarkMap.empty()
-        if self.p.mode is Mode.ONLINE:
-            for j in ids:
-                if self.graph.has_landmark(j):
-                    self._landmark_xy[j] = self.graph.estimate_landmark(j)
-        xy = np.array([self._landmark_xy[j] for j in ids])
-        n = np.array([self._landmark_sightings.get(j, 1) for j in ids])
+        if self.p.mode is Mode.ONLINE:  # every landmark is in the graph since its keyframe
+            known[ids] = self.graph.estimate_landmarks(ids)
+        n = np.maximum(self._landmark_sightings[ids], 1)
         sigma = self.p.landmark_sigma / np.sqrt(np.minimum(n, 10))
-        return LandmarkMap(np.array(ids), xy, sigma[:, None, None] ** 2 * np.eye(2)[None])
+        return LandmarkMap(ids, known[ids], sigma[:, None, None] ** 2 * np.eye(2)[None])
 
     # --- results -------------------------------------------------------------------------------
 
@@ -623,18 +632,18 @@ class RadarSlam:
 
     def recent_landmarks(self) -> np.ndarray:
         """[m, 2] tree positions as last refreshed for the association (cheap, for display)."""
-        return np.array(list(self._landmark_xy.values())).reshape(-1, 2)
+        return self._landmark_xy.copy()
 
     def landmark_covariances(self, ids: np.ndarray) -> np.ndarray:
         """[m, 2, 2] marginal covariances of the landmarks `ids` (world frame)."""
-        return np.array([self.graph.landmark_covariance(int(j)) for j in ids]).reshape(-1, 2, 2)
+        return self.graph.landmark_covariances(ids).reshape(-1, 2, 2)
 
     def landmark_map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Landmark ids [m], positions [m, 2] and sighting counts [m]."""
         landmarks = self.graph.all_landmarks()
         ids = np.array(sorted(landmarks), dtype=int)
         xy = np.array([landmarks[j] for j in ids]).reshape(-1, 2)
-        counts = np.array([self._landmark_sightings.get(j, 0) for j in ids], dtype=int)
+        counts = self._landmark_sightings[ids].astype(int)
         return ids, xy, counts
 
 
@@ -646,6 +655,10 @@ def nearest(trees: LandmarkObservations, n: int) -> LandmarkObservations:
     return LandmarkObservations(
         trees.t, trees.bearing[keep], trees.range[keep], trees.covariance[keep]
     )
+
+
+def _mahalanobis2(error: np.ndarray, cov: np.ndarray) -> float:
+    return float(error @ np.linalg.solve(cov, error))
 
 
 def _frame_rotation_3(yaw: float) -> np.ndarray:

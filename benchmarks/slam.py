@@ -13,9 +13,12 @@ wrap the stages' public methods: about 0.4 us per call, a million calls in a 10-
 
     python benchmarks/slam.py [--minutes M] [--radar k2pi|navtech|all]
                               [--scenario orchard|urban|all] [--combinations "radar only,all"]
-                              [--no-multipath]
+                              [--no-multipath] [--cpu]
 
 `--combinations` picks rows by name (Navtech runs are long: a 10-minute bag holds 2400 scans).
+`--cpu` times stages and runs in process CPU time instead of wall time: on a shared machine the
+wall clock also counts the time other processes hold the core (the timers then cost about 1 us
+a call, not 0.4).
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ STAGES = {
     "loops": ("radarslam.loops", "LoopDetector", ["push"]),
     "back-end": ("backend.slam", "RadarSlam", [
         "add_gyro", "add_odometer", "add_gnss", "add_scan", "add_loop", "observe_pair", "reseed",
-        "advance", "finish", "smoothed", "landmark_map", "landmark_covariances",
+        "advance", "due", "finish", "smoothed", "landmark_map", "landmark_covariances",
     ]),
     "EKF": ("fusion.ekf", "FallbackEkf", [
         "process_gyro", "process_odometer", "process_gnss", "clone", "update_relative",
@@ -99,7 +102,8 @@ OPAQUE = {"loops"}
 class StageTimer:
     """Exclusive wall time per stage, from wrappers installed on the stages' classes."""
 
-    def __init__(self) -> None:
+    def __init__(self, clock=time.perf_counter) -> None:
+        self.clock = clock
         self.seconds: dict[str, float] = defaultdict(float)
         self._inner: list[float] = []  # time spent in nested stages, per open call
         self._opaque = 0
@@ -127,11 +131,11 @@ class StageTimer:
                 return fn(*args, **kwargs)
             self._opaque += stage in OPAQUE
             self._inner.append(0.0)
-            start = time.perf_counter()
+            start = self.clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                elapsed = time.perf_counter() - start
+                elapsed = self.clock() - start
                 self.seconds[stage] += elapsed - self._inner.pop()
                 if self._inner:
                     self._inner[-1] += elapsed
@@ -153,7 +157,8 @@ class StageTimer:
         parts = sorted(self.seconds.items(), key=lambda kv: -kv[1])
         other = total - sum(self.seconds.values())
         cells = [f"{name} {1000 * s / scans:.1f}" for name, s in parts if s > 0]
-        return "ms/scan: " + ", ".join([*cells, f"other {1000 * other / scans:.1f}"])
+        unit = "CPU ms/scan" if self.clock is time.process_time else "ms/scan"
+        return f"{unit}: " + ", ".join([*cells, f"other {1000 * other / scans:.1f}"])
 
 
 TIMER = StageTimer()
@@ -186,9 +191,9 @@ def gnss_alone_ate(bag: Path) -> float:
 
 def run(bag: Path, sensors: list[Sensor], folder: Path) -> tuple[dict, float, int]:
     TIMER.reset()
-    start = time.perf_counter()
+    start = TIMER.clock()
     out = radarslam.slam.run_slam(bag, folder / "out", SlamConfig(sensors=sensors), force=True)
-    return out.metrics or {}, time.perf_counter() - start, out.scans
+    return out.metrics or {}, TIMER.clock() - start, out.scans
 
 
 def fmt(value, spec: str) -> str:
@@ -242,11 +247,14 @@ def main() -> None:
         "--combinations", default=",".join(COMBINATIONS), help="rows, by name, comma-separated"
     )
     parser.add_argument("--no-multipath", action="store_true", help="skip the multipath run")
+    parser.add_argument("--cpu", action="store_true", help="time in process CPU time, not wall")
     args = parser.parse_args()
     combinations = [c.strip() for c in args.combinations.split(",")]
     unknown = [c for c in combinations if c not in COMBINATIONS]
     if unknown:
         parser.error(f"unknown combination {unknown[0]!r}; known: {', '.join(COMBINATIONS)}")
+    if args.cpu:
+        TIMER.clock = time.process_time
     TIMER.install()
     radars = [RadarKind.K2PI, RadarKind.NAVTECH] if args.radar == "all" else [RadarKind(args.radar)]
     scenarios = (

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy.ndimage import label, maximum_filter1d
 
 from frontend.cfar import ca_cfar
@@ -218,28 +219,45 @@ def blob_length(
     half_bins = int(np.ceil(BLOB_REACH_DEPTHS * p.point_depth / (image.cell * step)))
     d_ray = np.arange(-half_rays, half_rays + 1)
     d_bin = step * np.arange(-half_bins, half_bins + 1)
-    rays = (peaks.ray[:, None] + d_ray) % image.db.shape[0]
-    bins = np.clip(peaks.col[:, None] + d_bin, 0, image.db.shape[1] - 1)
-    patches = image.db[rays[:, :, None], bins[:, None, :]]  # [peak, ray, bin]
+    patches = _patches(image.db, peaks.ray, peaks.col, half_rays, half_bins, step)
     above = patches >= (peaks.db - level_db)[:, None, None]
     # One labelling for all patches: the structure joins cells within a patch, never across.
     structure = np.zeros((3, 3, 3), dtype=bool)
     structure[1] = [[0, 1, 0], [1, 1, 1], [0, 1, 0]]
     labels, _ = label(above, structure=structure)
     blob = labels == labels[:, half_rays, half_bins][:, None, None]
-    along = np.broadcast_to(d_bin * image.cell, blob.shape)
-    across = (d_ray * image.spacing)[None, :, None] * peaks.range[:, None, None]
-    return _major_length(blob, along, np.broadcast_to(across, blob.shape))
+    return _major_length(blob, d_bin * image.cell, d_ray * image.spacing, peaks.range)
 
 
-def _major_length(mask: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """4 standard deviations along the major axis of the points (u, v) where mask, per patch."""
-    n = np.maximum(mask.sum(axis=(1, 2)), 1)
+def _patches(
+    db: np.ndarray, rays: np.ndarray, cols: np.ndarray, half_rays: int, half_bins: int, step: int
+) -> np.ndarray:
+    """[peak, ray, bin] cells db[(ray + i) % n_rays, clip(col + step j)], |i| <= half_rays,
+    |j| <= half_bins: windows of the image padded once (wrapped in azimuth, edge in range),
+    rather than a gather of every cell."""
+    n_rays, n_cols = db.shape
+    reach = half_bins * step
+    padded = db[np.arange(-half_rays, n_rays + half_rays) % n_rays][
+        :, np.clip(np.arange(-reach, n_cols + reach), 0, n_cols - 1)
+    ]
+    windows = sliding_window_view(padded, (2 * half_rays + 1, 2 * reach + 1))
+    return windows[rays, cols][:, :, ::step]
 
-    def mean(x: np.ndarray) -> np.ndarray:
-        return np.where(mask, x, 0.0).sum(axis=(1, 2)) / n
 
-    mu, mv = mean(u), mean(v)
-    suu, svv, suv = mean(u * u) - mu**2, mean(v * v) - mv**2, mean(u * v) - mu * mv
+def _major_length(mask: np.ndarray, u: np.ndarray, w: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """4 standard deviations along the major axis of the points (u[b], scale[p] * w[r]) where
+    mask[p, r, b], per patch p.
+
+    The coordinates are separable (u along range, w across it, scaled by the patch's range), so
+    the moments are two small matrix products: per ray the cells and the sums of u and u^2,
+    then those weighted by 1, w and w^2 over the rays.
+    """
+    along = mask @ np.stack([np.ones_like(u), u, u * u], axis=1)  # [p, r, (1, u, u^2)]
+    moments = np.swapaxes(along, 1, 2) @ np.stack([np.ones_like(w), w, w * w], axis=1)
+    n = np.maximum(moments[:, 0, 0], 1.0)  # [p, (1, u, u^2), (1, w, w^2)] / n: the means
+    mu, mw = moments[:, 1, 0] / n, moments[:, 0, 1] / n
+    suu = moments[:, 2, 0] / n - mu**2
+    svv = scale**2 * (moments[:, 0, 2] / n - mw**2)
+    suv = scale * (moments[:, 1, 1] / n - mu * mw)
     major = 0.5 * (suu + svv) + np.sqrt(0.25 * (suu - svv) ** 2 + suv**2)
     return 4.0 * np.sqrt(np.maximum(major, 0.0))

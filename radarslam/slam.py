@@ -290,6 +290,8 @@ class SlamRun:
         self.scans = 0
         self.last_scan_t = -math.inf
         self.now = -math.inf
+        self._output_poses: list[PoseEstimate] = []  # `output()` so far
+        self._output_modes: list[str] = []
 
     def push(self, record: object) -> None:
         t = getattr(record, "t", None)
@@ -298,7 +300,8 @@ class SlamRun:
             self._scan(record)
         else:
             self._sample(record)
-            self._graph(self.backend.advance)
+            if self.backend.due():  # else the step would finalise nothing (most samples)
+                self._graph(self.backend.advance)
         if self.rig is not None:
             self.rig.tick(self.now)
 
@@ -422,7 +425,11 @@ class SlamRun:
         """The poses the vehicle got and, supervised, the mode of each."""
         if self.rig is None:
             return list(self.backend.estimates), []
-        return [o.pose for o in self.rig.outputs], [o.mode.value for o in self.rig.outputs]
+        # The rig only appends outputs: unpack the new ones (the logger asks after every scan).
+        new = self.rig.outputs[len(self._output_poses) :]
+        self._output_poses += [o.pose for o in new]
+        self._output_modes += [o.mode.value for o in new]
+        return list(self._output_poses), list(self._output_modes)
 
     def outcome(self, seconds: float, partial: bool) -> SlamOutcome:
         b = self.backend

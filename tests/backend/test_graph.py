@@ -353,3 +353,82 @@ def test_anchored_first_pose_keeps_the_system_solvable():
     _anchored_start(ANCHORED_POSE_SIGMAS[2])  # no "indeterminate linear system"
     with pytest.raises(RuntimeError, match="Indeterminate"):
         _anchored_start(1.0)  # the old 1 rad: Cholesky gives up on a 2e7 stiffness ratio
+
+
+def trees_along_a_drive(mode=Mode.ONLINE):
+    """Eight poses along a gentle curve with odometry, two GNSS fixes and six trees, each seen
+    from up to four poses (Cauchy kernels, as the back-end uses them)."""
+    trees = np.array([[2.0, 3.0], [4.0, -2.5], [6.0, 3.5], [8.5, -3.0], [11.0, 2.5], [13.0, -2.0]])
+    poses = [(1.8 * i, 0.2 * i, 0.05 * i) for i in range(8)]
+    graph = PoseGraph(mode)
+    graph.insert_pose(0, poses[0])
+    graph.add_prior(0, poses[0], (0.1, 0.1, 0.01))
+    bearing_range = np.diag([0.01**2, 0.05**2])
+    for i, pose in enumerate(poses):
+        if i:
+            graph.insert_pose(i, pose)
+            delta = gtsam.Pose2(*poses[i - 1]).between(gtsam.Pose2(*pose))
+            graph.add_odometry(i - 1, i, (delta.x(), delta.y(), delta.theta()), ODO_COV)
+        if i in (3, 7):
+            graph.add_gnss(i, pose[:2], GNSS_COV)
+        for j, tree in enumerate(trees):
+            offset = gtsam.Pose2(*pose).transformTo(tree)
+            if not 0.0 < np.hypot(*offset) < 6.0:
+                continue
+            if not graph.has_landmark(j):
+                graph.insert_landmark(j, tree + 0.2)
+            graph.add_landmark(i, j, np.arctan2(offset[1], offset[0]), np.hypot(*offset),
+                               bearing_range)  # fmt: skip
+        graph.update()
+    return graph
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_landmark_covariances_at_once_are_each_landmarks_marginal(mode):
+    graph = trees_along_a_drive(mode)
+    ids = sorted(graph.all_landmarks())
+    assert len(ids) == 6
+    one_by_one = np.array([graph.landmark_covariance(j) for j in ids])
+    together = graph.landmark_covariances(ids)
+    assert together == pytest.approx(one_by_one, rel=1e-8, abs=1e-14)
+    picked = graph.landmark_covariances([ids[4], ids[1]])  # any subset, in the order asked
+    assert picked == pytest.approx(one_by_one[[4, 1]], rel=1e-8, abs=1e-14)
+    assert graph.landmark_covariances([]).shape == (0, 2, 2)
+    with pytest.raises(KeyError):
+        graph.landmark_covariances([ids[0], 99])
+
+
+def test_landmark_covariances_fall_back_to_each_landmark_when_the_joint_solve_fails(monkeypatch):
+    graph = trees_along_a_drive()
+    ids = sorted(graph.all_landmarks())
+    expected = np.array([graph.landmark_covariance(j) for j in ids])
+
+    def singular(*_):
+        raise RuntimeError("Factor is exactly singular")
+
+    monkeypatch.setattr("backend.graph.joint_landmark_marginals", singular)
+    assert np.array_equal(graph.landmark_covariances(ids), expected)
+
+
+def test_landmark_estimates_at_once_are_each_landmarks_estimate():
+    graph = trees_along_a_drive()
+    ids = np.array(sorted(graph.all_landmarks()))
+    expected = np.array([graph.estimate_landmark(int(j)) for j in ids])
+    assert np.array_equal(graph.estimate_landmarks(ids), expected)
+    assert np.array_equal(graph.estimate_landmarks(ids[::-2]), expected[::-2])
+    with pytest.raises(KeyError):
+        graph.estimate_landmarks(np.array([0, 99]))
+
+
+def test_extra_iterations_stop_early_only_where_the_rest_change_nothing(rng):
+    _, odometry = square_loop(rng)
+    graph = loop_graph(odometry, closure=False)
+    reference = loop_graph(odometry, closure=False)
+    for g in (graph, reference):
+        g.add_odometry(len(odometry), 0, (0.0, 0.0, 0.0), 0.01 * ODO_COV, Kernel.HUBER)
+    graph.update(extra_iterations=8)
+    reference.update()
+    for _ in range(8):  # every step, as without the early stop
+        reference._isam.update()
+    assert np.array_equal(graph.all_poses(), reference.all_poses())
+    assert np.array_equal(graph.marginal_covariance(10), reference.marginal_covariance(10))

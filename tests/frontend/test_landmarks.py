@@ -15,6 +15,8 @@ from frontend.peaks import (
     SATURATION_MARGIN_DB,
     PeakParams,
     PolarImage,
+    _major_length,
+    _patches,
     azimuth_between,
     min_power_db,
     noise_floor,
@@ -193,3 +195,32 @@ def test_k2pi_wall_and_car_returns_in_the_test_scene_are_rejected_by_shape():
     assert params.peaks.one_m2_db is not None
     found, _ = matched(extract_landmarks(scan, params).xy(), TREES)
     assert found.all() and len(extract_landmarks(scan, params)) == len(TREES)
+
+
+@pytest.mark.parametrize("step", [1, 3])
+def test_blob_patches_wrap_in_azimuth_and_hold_the_edge_in_range(step):
+    rng = np.random.default_rng(5)
+    db = rng.normal(size=(40, 30)).astype(np.float32)
+    rays, cols = np.array([0, 1, 39, 20, 5]), np.array([0, 29, 15, 2, 27])
+    half_rays, half_bins = 4, 3
+    got = _patches(db, rays, cols, half_rays, half_bins, step)
+    d_ray, d_bin = np.arange(-half_rays, half_rays + 1), step * np.arange(-half_bins, half_bins + 1)
+    for k, (r, c) in enumerate(zip(rays, cols, strict=True)):
+        expected = db[(r + d_ray) % 40][:, np.clip(c + d_bin, 0, 29)]
+        assert np.array_equal(got[k], expected)
+
+
+def test_blob_length_is_four_sigma_along_the_major_axis_of_its_cells():
+    rng = np.random.default_rng(6)
+    mask = rng.random((5, 9, 11)) < 0.4
+    mask[2] = False  # an empty patch has length 0
+    u, w, scale = np.linspace(-2.0, 2.0, 11), np.linspace(-0.2, 0.2, 9), rng.uniform(3, 20, 5)
+    got = _major_length(mask, u, w, scale)
+    for k in range(5):
+        r, b = np.nonzero(mask[k])
+        if not len(r):
+            assert got[k] == 0.0
+            continue
+        points = np.column_stack([u[b], scale[k] * w[r]])
+        major = np.linalg.eigvalsh(np.cov(points.T, bias=True))[-1]
+        assert got[k] == pytest.approx(4.0 * np.sqrt(major), rel=1e-9)
