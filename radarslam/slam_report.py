@@ -201,13 +201,15 @@ def write_figures(folder: Path, outcome: SlamOutcome, gt: Trajectory2D) -> list[
 
 def pair_errors(pairs: list[RelativePose], gt: Trajectory2D) -> np.ndarray:
     """Radar odometry errors (dx, dy, dyaw) of each pair against the true relative pose."""
-    rows = []
-    for p in pairs:
-        truth = interpolate(gt, np.clip([p.t0, p.t1], gt.t[0], gt.t[-1])).relative()[0]
-        err = np.array([p.dx, p.dy, p.dyaw]) - truth
-        err[2] = np.angle(np.exp(1j * err[2]))
-        rows.append(err)
-    return np.array(rows).reshape(-1, 3)
+    if not pairs:
+        return np.zeros((0, 3))
+    # Both ends of every pair in one interpolation: (t0, t1) interleaved, so that each pair is a
+    # consecutive couple of poses.
+    ends = np.clip([t for p in pairs for t in (p.t0, p.t1)], gt.t[0], gt.t[-1])
+    truth = interpolate(gt, ends).relative()[::2]
+    err = np.array([(p.dx, p.dy, p.dyaw) for p in pairs]) - truth
+    err[:, 2] = np.angle(np.exp(1j * err[:, 2]))
+    return err
 
 
 def write_modes(path: Path, outcome: SlamOutcome) -> None:
