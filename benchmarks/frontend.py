@@ -3,7 +3,7 @@
 Times map + rotation + translation for each method (without de-skew, and `radon` with it), and
 prints the speed ratio of `radon` over `radon-explicit` in the same run with their angle difference.
 
-    python benchmarks/frontend.py [--pairs N]
+    python benchmarks/frontend.py [--pairs N] [--cpu]
 """
 
 from __future__ import annotations
@@ -42,21 +42,31 @@ def scans(params, n: int):
 def time_pairs(
     data, method: RotationMethod, deskew: bool = False
 ) -> tuple[float, list[float], int]:
+    """Seconds per pair (wall, or CPU with --cpu), the yaws, and the map size."""
     odo = RadarOdometry(params_for(data[0], method, deskew))
     odo.process(data[0])
-    yaws, start = [], time.perf_counter()
+    yaws, start = [], CLOCK()
     for scan in data[1:]:
         rel = odo.process(scan)
         assert rel is not None
         yaws.append(rel.dyaw)
-    return (time.perf_counter() - start) / (len(data) - 1), yaws, odo.p.n_pixels
+    return (CLOCK() - start) / (len(data) - 1), yaws, odo.p.n_pixels
+
+
+CLOCK = time.perf_counter
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=10)
     parser.add_argument("--explicit-pairs", type=int, default=2, help="radon-explicit is slow")
+    parser.add_argument(
+        "--cpu", action="store_true", help="process CPU time instead of wall time (busy machine)"
+    )
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.cpu else time.perf_counter
+    print(f"{'CPU' if args.cpu else 'wall'} time per scan pair, one core")
     for params in (K2PI, NAVTECH):
         data = scans(params, args.pairs)
         shape = data[0].power.shape
