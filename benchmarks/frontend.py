@@ -40,20 +40,17 @@ def scans(params, n: int):
 
 
 def time_pairs(
-    data, method: RotationMethod, deskew: bool = False
+    data, method: RotationMethod, deskew: bool = False, clock=time.perf_counter
 ) -> tuple[float, list[float], int]:
-    """Seconds per pair (wall, or CPU with --cpu), the yaws, and the map size."""
+    """Seconds per pair on `clock`, the yaws, and the map size."""
     odo = RadarOdometry(params_for(data[0], method, deskew))
     odo.process(data[0])
-    yaws, start = [], CLOCK()
+    yaws, start = [], clock()
     for scan in data[1:]:
         rel = odo.process(scan)
         assert rel is not None
         yaws.append(rel.dyaw)
-    return (CLOCK() - start) / (len(data) - 1), yaws, odo.p.n_pixels
-
-
-CLOCK = time.perf_counter
+    return (clock() - start) / (len(data) - 1), yaws, odo.p.n_pixels
 
 
 def main() -> None:
@@ -64,17 +61,16 @@ def main() -> None:
         "--cpu", action="store_true", help="process CPU time instead of wall time (busy machine)"
     )
     args = parser.parse_args()
-    global CLOCK
-    CLOCK = time.process_time if args.cpu else time.perf_counter
+    clock = time.process_time if args.cpu else time.perf_counter
     print(f"{'CPU' if args.cpu else 'wall'} time per scan pair, one core")
     for params in (K2PI, NAVTECH):
         data = scans(params, args.pairs)
         shape = data[0].power.shape
-        fast, fast_yaw, n_px = time_pairs(data, RotationMethod.RADON)
-        fm, _, _ = time_pairs(data, RotationMethod.FOURIER_MELLIN)
-        deskewed, _, _ = time_pairs(data, RotationMethod.RADON, deskew=True)
+        fast, fast_yaw, n_px = time_pairs(data, RotationMethod.RADON, clock=clock)
+        fm, _, _ = time_pairs(data, RotationMethod.FOURIER_MELLIN, clock=clock)
+        deskewed, _, _ = time_pairs(data, RotationMethod.RADON, deskew=True, clock=clock)
         slow, slow_yaw, _ = time_pairs(
-            data[: args.explicit_pairs + 1], RotationMethod.RADON_EXPLICIT
+            data[: args.explicit_pairs + 1], RotationMethod.RADON_EXPLICIT, clock=clock
         )
         diff = np.max(np.abs(np.array(fast_yaw[: len(slow_yaw)]) - np.array(slow_yaw)))
         print(f"{params.name}: polar {shape[0]}x{shape[1]}, Cartesian {n_px}x{n_px}")
