@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -74,6 +74,15 @@ LOOP_ITERATIONS = 5
 # simulated orchard, radar only, that let 4 of 5 verified loops in (all right; ATE 11.4 -> 6.2 m),
 # 1x only 1, and 16x a wrong one too.
 LOOP_GATE_INFLATION = 4.0
+# The pipeline's post-processing of the radar pairs (radarslam.slam.PairSmoother: median filter
+# and quadratic predictor on the yaw) replaces a yaw that departs from its neighbours' trend by
+# 0.05 rad. At the corners of a headland turn (0.44 rad per K2Pi scan) that trend is wrong: a yaw
+# measured to 1 mrad became 70 mrad off, 10-80 sigma of the front-end's covariance. Where the
+# post-processing moved a pair's yaw by more than TRUSTED_MOVE_SIGMAS of its own sigma, the gyro
+# over the same interval decides between the two values. RAW_PAIRS_KEPT front-end pairs are kept
+# for this (the post-processing lag is 4 pairs).
+TRUSTED_MOVE_SIGMAS = 3.0
+RAW_PAIRS_KEPT = 64
 
 
 @dataclass(frozen=True)
@@ -136,6 +145,7 @@ class Counters:
     gyro_bias_steps: int = 0
     loop_closures: int = 0
     loops_rejected: int = 0  # verified matches the predicted relative pose contradicts
+    radar_yaw_restored: int = 0  # pairs whose front-end yaw the gyro preferred (_refereed_yaw)
 
 
 class RadarSlam:
@@ -157,6 +167,7 @@ class RadarSlam:
         self._fixes: deque[GnssPosition] = deque()
         self._gnss_covs: deque[np.ndarray] = deque(maxlen=NOMINAL_GNSS_FIXES)
         self._gnss_rejected_in_a_row = 0
+        self._raw_pairs: dict[tuple[float, float], RelativePose] = {}  # as the front-end made them
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
         # By landmark id (ids count up from 0): sightings, and the position as last refreshed
@@ -195,7 +206,12 @@ class RadarSlam:
         return self.advance()
 
     def observe_pair(self, radar: RelativePose) -> BiasCheck | None:
-        """A radar pair as it arrives (ahead of the keyframes): checks the gyro bias against it."""
+        """A radar pair as it arrives (ahead of the keyframes): checks the gyro bias against it,
+        and is kept for `_refereed_yaw`."""
+        if radar.valid:
+            self._raw_pairs[(radar.t0, radar.t1)] = radar
+            while len(self._raw_pairs) > RAW_PAIRS_KEPT:
+                del self._raw_pairs[next(iter(self._raw_pairs))]
         if not (self.p.track_gyro_bias and self.p.use_gyro and self.p.use_radar and radar.valid):
             return None
         samples = self.gyro.window(radar.t0, radar.t1)
@@ -256,6 +272,7 @@ class RadarSlam:
         self._attach_fixes(kf)
         prev, self._last = self._last, kf
         if prev is not None:
+            kf.radar = self._refereed_yaw(prev, kf)
             kf.motion = self._motion(prev, kf)
         if not self._anchored:
             self._local[kf.index] = self._dead_reckoned(prev, kf)
@@ -381,6 +398,31 @@ class RadarSlam:
         )
         cov = np.diag([distance[1], lateral**2, yaw_var])
         self.graph.add_odometry(i, j, tuple(kf.motion), cov, self.p.odometry_kernel)
+
+    def _refereed_yaw(self, prev: Keyframe, kf: Keyframe) -> RelativePose | None:
+        """The keyframe's radar pair, with the front-end's yaw back if the post-processing moved
+        it beyond TRUSTED_MOVE_SIGMAS and the gyro agrees with the front-end's yaw better."""
+        radar = kf.radar
+        raw = None if radar is None else self._raw_pairs.pop((radar.t0, radar.t1), None)
+        if radar is None or raw is None or not self.p.use_gyro:
+            return radar
+        sigma = math.sqrt(float(np.asarray(raw.covariance)[2, 2]))
+        if abs(math.remainder(radar.dyaw - raw.dyaw, math.tau)) <= TRUSTED_MOVE_SIGMAS * sigma:
+            return radar
+        samples = self.gyro.window(prev.t, kf.t)
+        try:
+            gyro = integrate_yaw(samples, prev.t, kf.t) if len(samples) >= 2 else None
+        except SampleGapError:
+            gyro = None
+        if gyro is None:
+            return radar
+        turn = self.gyro_bias.compensate(prev.t, kf.t, *gyro)[0]
+        if abs(math.remainder(raw.dyaw - turn, math.tau)) < abs(
+            math.remainder(radar.dyaw - turn, math.tau)
+        ):
+            self.counters.radar_yaw_restored += 1
+            return replace(radar, dyaw=raw.dyaw)
+        return radar
 
     def _yaw_increment(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
         samples = self.gyro.window(prev.t, kf.t)
@@ -720,6 +762,4 @@ def _pad(cov2: np.ndarray) -> np.ndarray:
 
 
 def _without_gnss(p: BackendParams) -> BackendParams:
-    from dataclasses import replace
-
     return replace(p, use_gnss=False)

@@ -172,6 +172,7 @@ class RadarOdometry:
         self.velocity = STILL
         self._registrations: list[PairDiagnostics] = []  # of the latest scan (retries included)
         self._groups: tuple[tuple, np.ndarray] = ((), np.zeros(0, np.int32))
+        self._usual_psr: list[tuple[float, float]] = []  # (rotation, translation), valid pairs
 
     def _map(self, frame: _Frame, rotation: float = 0.0) -> np.ndarray:
         """Cartesian map of a frame, de-skewed when its velocity is known, drawn rotated by phi."""
@@ -362,9 +363,51 @@ class RadarOdometry:
         with another validity or quality), or None."""
         return next((r for r in reversed(self._registrations) if _same_motion(r.pair, rel)), None)
 
+    # The pair covariance, fitted on simulated orchard runs against the ground truth (K2Pi: five
+    # 300 s runs, 1464 valid pairs, two with the radar 10-15 dB weaker; Navtech: one 150 s run,
+    # 599 pairs) by Gaussian likelihood, core and tail together.
+    # Core: the errors shrink as 1/PSR, in map cells for position and theta bins for yaw; at the
+    # K2Pi's PSRs of ~220 and ~20, 0.007 m and 0.4 mrad. Sigma x PSR: dx 4.3 cells, dy 3.1, yaw
+    # 0.86 bins (Navtech, 0.39 m cells: dy 2.5, yaw 0.76; dy taken 3.0 between the two). The
+    # former one cell / bin at PSR 6 was 1.4x (dx) to 7x (yaw) too wide in sigma.
+    ALONG_CELLS = 4.3  # dx sigma x translation PSR, in map cells
+    ACROSS_CELLS = 3.0  # dy sigma x translation PSR
+    YAW_BINS = 0.85  # yaw sigma x rotation PSR, in theta bins (pi / n_theta)
+    # Tail: a pair whose peaks are weaker than this run's usual ones (a headland turn, whose two
+    # scans are smeared differently) errs by up to ~10x the core at the same PSR, so the PSR
+    # alone cannot tell (a Navtech turn's PSRs are above a K2Pi straight's). rho = the lower of
+    # the two PSRs over its usual level (the REFERENCE_QUANTILE % point of the last
+    # REFERENCE_PAIRS valid registrations'), and every sigma is multiplied by
+    # min(1 + (DROP_SCALE (1 - rho))^DROP_POWER, MAX_INFLATION): x1.1 at rho 0.9, x2.7 at 0.8,
+    # x10 from 0.7 down (K2Pi fit: 5.7, 4.0, 10.9). The normalised errors then have rms
+    # 0.85-1.1 per component and run, and in every band of the inflation, 0.3-2.4 % beyond 3
+    # sigma (the former model: rms 2.4-2.8 dx, 1.6-2.0 dy, 0.4 yaw, 5-7 % beyond 3 sigma). The
+    # Navtech's tail is smaller (cap ~4: a quarter of the motion per scan), so its turning
+    # pairs come out about twice too wide.
+    # A pair flagged invalid (31 in the five runs, at a turn's first or last scan) errs by 18-31x
+    # its core (0.56 m, 0.44 m, 57 mrad rms), but is only used filled in from its neighbours by
+    # the post-processing, with 10x its variance (radarslam.slam): at the same cap the filled
+    # pairs' yaw sigma is right (53 mrad for 45 mrad rms; position 8x wide). A cap of 30 for
+    # invalid pairs left the links of a radar-only graph so loose that a 10-minute orchard run
+    # ended at 11.8 m ATE (0.55 m at 10).
+    DROP_SCALE = 5.7
+    DROP_POWER = 4.0
+    MAX_INFLATION = 10.0
+    REFERENCE_PAIRS = 50
+    REFERENCE_QUANTILE = 80.0
+
     def _covariance(self, rot_psr: float, trans_psr: float) -> np.ndarray:
-        """One bin (angle) or one cell (position) at the minimum PSR, shrinking as 1/PSR."""
-        bin_angle = np.pi / self.p.n_theta
-        s_rot = bin_angle * self.p.min_psr / max(rot_psr, 1e-3)
-        s_xy = self.p.cell_size * self.p.min_psr / max(trans_psr, 1e-3)
-        return np.diag([s_xy**2, s_xy**2, s_rot**2])
+        """Diagonal (dx, dy, yaw) covariance of a registration from its two PSRs (see above)."""
+        rot, trans = max(rot_psr, 1e-3), max(trans_psr, 1e-3)
+        usual, rho = self._usual_psr, 1.0
+        if usual:
+            level = np.percentile(np.array(usual), self.REFERENCE_QUANTILE, axis=0)
+            rho = min(1.0, rot / level[0], trans / level[1])
+        if min(rot_psr, trans_psr) >= self.p.min_psr:  # False for NaN too
+            usual.append((rot_psr, trans_psr))
+            del usual[: -self.REFERENCE_PAIRS]
+        drop = (self.DROP_SCALE * (1.0 - rho)) ** self.DROP_POWER
+        inflation = min(1.0 + drop, self.MAX_INFLATION)
+        cell = self.p.cell_size * inflation / trans
+        s_yaw = self.YAW_BINS * (np.pi / self.p.n_theta) * inflation / rot
+        return np.diag([(self.ALONG_CELLS * cell) ** 2, (self.ACROSS_CELLS * cell) ** 2, s_yaw**2])

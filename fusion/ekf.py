@@ -125,7 +125,11 @@ class EkfParams:
     # (all_but_radar: NEES in bounds 88-91 % -> 92-95 %, ATE 0.94 -> 0.68 m).
     unmeasured_yaw_accel_noise: float = 0.3  # rad/s^2/sqrt(Hz), after gyro_silence s without it
     gyro_silence: float = 0.5  # s
-    bias_random_walk: float = 1e-4  # rad/s/sqrt(s) on d(bias)/dt
+    # rad/s/sqrt(s) on d(bias)/dt: the simulated gyro's (sim.sensors.GyroParams). At 1e-4 (5x
+    # that) the heading sigma grows 5x faster while GNSS is out or held out, and the wider sigma
+    # let a 3 m GNSS bias back in (everything_degraded seed 1: NEES in bounds 64 % at 1e-4,
+    # 96 % at 2e-5; the other scenarios within 3 points either way).
+    bias_random_walk: float = 2e-5
     position_noise: float = 0.02  # m/sqrt(s) on x and y (slip, model error)
     # Wheel speed errors that do not average out (scale error, slip): a relative speed error this
     # large, correlated over odometer_error_time. Each sample's variance grows by
@@ -902,9 +906,9 @@ class FallbackEkf(ExtendedKalmanFilter):
             return False
         z, r = _shift_relative(rel, self._clone.offset, motion)
         self._check_slip(rel)
-        h = relative_pose_jacobian(self.x)
+        self._check_heading_run(z, relative_pose_h(self.x), relative_pose_jacobian(self.x), r, rel)
+        h = relative_pose_jacobian(self.x)  # after a heading run moved the state
         hx = relative_pose_h(self.x)
-        self._check_heading_run(z, hx, h, r, rel)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
 
     def _check_heading_run(
@@ -919,9 +923,16 @@ class FallbackEkf(ExtendedKalmanFilter):
         the gyro, the turn rate itself moved faster than its process noise allows (a headland
         turn on radar alone): its variance is widened by the rate the innovations imply.
 
-        The heading turned before the run was seen is about the sum of those innovations, and
-        no relative update takes it back: it goes into the yaw variance, so the filter owns up
-        to it until GNSS or landmarks correct the heading."""
+        The heading turned before this pair is about the sum of the run's earlier innovations:
+        the radar measured it, but the gate kept it out. The heading (the clone's with the
+        current one) is corrected by it, and its square goes into the variance of both, fully
+        correlated, in case the run was radar error after all; no relative update takes that
+        back, so the filter owns up to it until GNSS or landmarks fix the heading. This pair's
+        own innovation widens the current yaw only (its update then splits it with the bias).
+        On everything_degraded (a 0.01 rad/s bias step with a 15 % wheel slip) with the radar's
+        calibrated covariance, the earlier version (the whole sum as variance of the current yaw
+        alone) kept a 4-6 mrad sigma on a 17-30 mrad heading error: NEES in bounds 33-45 %, now
+        96-97 %."""
         y = wrap(float(z[2] - hx[2]))
         s = float(h[2] @ self.P @ h[2] + r[2, 2])
         if y * y <= self._gate(1) * s:
@@ -938,8 +949,22 @@ class FallbackEkf(ExtendedKalmanFilter):
             rate = sum(run) / (len(run) * max(rel.t1 - rel.t0, self.params.max_step))
             self.P[IW, IW] += rate**2
             self.turn_rate_steps += 1
-        self.P[IYAW, IYAW] += sum(run) ** 2
+        self._turn_past(sum(run[:-1]))
+        self.P[IYAW, IYAW] += run[-1] ** 2  # this pair's own turn: the current yaw only
         self._yaw_run.clear()
+
+    def _turn_past(self, angle: float) -> None:
+        """The heading was off by `angle` before the clone was taken: turn the clone and the
+        current pose rigidly about the clone's position (the motion since, in the clone's frame,
+        is kept), and add angle^2 along that turn to the covariance."""
+        d = self.x[IX : IY + 1] - self.x[N_CORE : N_CORE + 2]
+        u = np.zeros(self.dim_x)
+        u[[IX, IY, IYAW, ICLONE_YAW]] = -d[1], d[0], 1.0, 1.0
+        self.x = self.x.copy()
+        self.x[IX : IY + 1] = self.x[N_CORE : N_CORE + 2] + _rot(angle) @ d
+        self.x[[IYAW, ICLONE_YAW]] += angle
+        self._normalise()
+        self.P += angle**2 * np.outer(u, u)
 
     def _check_slip(self, rel: RelativePose) -> None:
         """Measure the odometer's scale error against the radar pair (travel / arc - 1).
@@ -964,7 +989,11 @@ class FallbackEkf(ExtendedKalmanFilter):
         one_way = len({e > 0.0 for _, _, e, _ in errors}) == 1
         excess = min(e * e - var for _, _, e, var in errors)
         nominal = self.params.odometer_scale_sigma**2
-        slipping = one_way and covered >= (1.0 - SLIP_SPAN_TOLERANCE) * span and excess > nominal
+        # Coverage is needed to establish a slip, not to keep one: after a gap in the radar
+        # evidence (a turn's weak pairs) the window is short, and reading that as grip trusted a
+        # wheel still reading 30 % long through the turn (wheel_slip NEES in bounds 81 %).
+        established = self._slipping or covered >= (1.0 - SLIP_SPAN_TOLERANCE) * span
+        slipping = one_way and established and excess > nominal
         if slipping and not self._slipping:
             self.odometer_slips += 1
         self._slipping = slipping

@@ -113,21 +113,35 @@ def landmark_params_for(scan: PolarScan) -> LandmarkParams:
 
 
 class VelocityTracker:
-    """Body velocity (vx, vy, yaw rate) from the latest wheel speed and gyro rate."""
+    """Body velocity (vx, vy, yaw rate) from the latest wheel speed and gyro rate.
+
+    A stream silent for longer than STALE_AFTER no longer describes the motion: de-skewing the
+    trees of a turn with a dead odometer's last speed put them metres off (all_but_radar seed 0,
+    SLAM ATE 0.12 -> 4.1 m), so a stale component gives way to another source's.
+    """
+
+    STALE_AFTER = 0.5  # s
 
     def __init__(self) -> None:
         self.speed = 0.0
         self.yaw_rate = 0.0
+        self._speed_t = -math.inf
+        self._rate_t = -math.inf
 
     def update(self, record: object) -> None:
         if isinstance(record, OdometerSample):
-            self.speed = record.speed
+            self.speed, self._speed_t = record.speed, record.t
         elif isinstance(record, GyroSample):
-            self.yaw_rate = record.yaw_rate
+            self.yaw_rate, self._rate_t = record.yaw_rate, record.t
 
-    @property
-    def velocity(self) -> tuple[float, float, float]:
-        return (self.speed, 0.0, self.yaw_rate)
+    def at(
+        self, t: float, fallback: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> tuple[float, float, float]:
+        """The velocity at time t, taking `fallback`'s (vx, vy) and yaw rate where the wheel
+        speed or the gyro rate is stale (or never came)."""
+        vx, vy = (self.speed, 0.0) if t - self._speed_t <= self.STALE_AFTER else fallback[:2]
+        rate = self.yaw_rate if t - self._rate_t <= self.STALE_AFTER else fallback[2]
+        return (vx, vy, rate)
 
 
 class LandmarkExtractor:
@@ -146,13 +160,13 @@ class LandmarkExtractor:
     def push(
         self, record: object, velocity: tuple[float, float, float] | None = None
     ) -> LandmarkObservations | None:
-        """`velocity` overrides the one from the wheel speed and gyro (for example when the
-        dataset has neither and the radar odometry supplies it)."""
+        """`velocity` stands in for the wheel speed or gyro rate where either is stale or absent
+        (for example the radar odometry's); without it, a stale one counts as zero."""
         self.velocity.update(record)
         if isinstance(record, PolarScan):
             self._check_order(record.t)
             self.params = self.params or landmark_params_for(record)
-            moving = velocity if velocity is not None else self.velocity.velocity
+            moving = self.velocity.at(record.t, velocity or (0.0, 0.0, 0.0))
             self.last = extract_landmarks(record, self.params, moving)
             return self.last
         if isinstance(record, PhaserSweep):

@@ -277,7 +277,6 @@ class SlamRun:
         self.rig = SupervisionRig() if cfg.supervised else None
         self.gnss = GnssConverter(dataset_datum(summary), cfg.gnss_min_sigma)
         self.trees = LandmarkExtractor()
-        self.has_odometer = Sensor.ODOMETER in available_sensors(summary)
         self.odometry: RadarOdometry | None = None
         self.loops: LoopDetector | None = None
         self.travelled = 0.0  # m, summed over the valid radar pairs
@@ -342,7 +341,7 @@ class SlamRun:
         self._close_loops(scan)
         trees = None
         if Sensor.LANDMARKS in self.sensors:
-            trees = self.trees.push(scan, None if self.has_odometer else self._radar_velocity())
+            trees = self.trees.push(scan, self._radar_velocity())
         prior = None
         if self.rig is not None:
             self.rig.scan(scan.t, rel if Sensor.RADAR in self.sensors else None, self.now)

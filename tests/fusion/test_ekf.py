@@ -602,9 +602,10 @@ def test_a_gyro_bias_step_against_the_radar_widens_the_bias_and_is_followed():
         if ekf.bias_steps and yaw_at_detection is None:
             yaw_at_detection = ekf.pose()
     assert ekf.bias_steps >= 1
-    # The heading turned before the step was seen (the truth is 0) is owned up to: within 3 sigma.
-    assert yaw_at_detection is not None and abs(yaw_at_detection.yaw) > 0.01
-    assert abs(yaw_at_detection.yaw) < 3.0 * np.sqrt(yaw_at_detection.covariance[2, 2])
+    # The heading turned before the step was seen (the truth is 0) is what the radar measured:
+    # it is taken back, and its size (~0.02 rad) is owned up to in the variance.
+    assert yaw_at_detection is not None and abs(yaw_at_detection.yaw) < 3e-3
+    assert np.sqrt(yaw_at_detection.covariance[2, 2]) > 0.01
     assert ekf.bias == pytest.approx(step, abs=0.005)
     assert abs(ekf.pose().yaw) < 0.02
 
@@ -622,6 +623,7 @@ def drive_straight(
     gnss_sigma: float = 0.5,
     odometer_scale: float = 1.0,
     radar_dt: float = RADAR_DT,
+    pair_cov: np.ndarray = RADAR_PAIR_COV,
 ) -> None:
     """Gyro, odometer, radar pairs (one per radar_dt, exact) and GNSS (None: no fix) along x at
     SPEED from t0 to t1; the odometer reads odometer_scale x the true speed."""
@@ -633,7 +635,7 @@ def drive_straight(
             speed = odometer_scale * SPEED + rng.normal(0.0, 0.02)
             ekf.process_odometer(OdometerSample(t, SPEED * t, speed, 0.02))
         if k % round(radar_dt / GYRO_DT) == 0:
-            step = RelativePose(t - radar_dt, t, SPEED * radar_dt, 0.0, 0.0, RADAR_PAIR_COV, 20.0)
+            step = RelativePose(t - radar_dt, t, SPEED * radar_dt, 0.0, 0.0, pair_cov, 20.0)
             if ekf.has_clone:
                 ekf.update_relative(step)
             else:
@@ -698,6 +700,25 @@ def test_a_slipping_odometer_gives_way_to_the_radar():
     assert ekf._odometer_scale_var == nominal
 
 
+def test_a_slip_is_kept_through_radar_pairs_too_weak_to_measure_it():
+    """Through a turn the radar pairs are too uncertain to measure the wheel's scale error; the
+    slip established before stays until a pair agrees with the wheel (the window was reset by the
+    gap, and reading that as grip trusted a wheel still 30 % long: wheel_slip NEES 81 %)."""
+    rng = np.random.default_rng(7)
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 10.0, rng, radar_dt=1.0)
+    drive_straight(ekf, 10.0, 30.0, rng, odometer_scale=1.3, radar_dt=1.0)
+    assert ekf.odometer_slips == 1
+    weak = np.diag([1.0, 1.0, 1e-4])  # a turn's pairs: 1 m, no scale measurement
+    drive_straight(ekf, 30.0, 35.0, rng, odometer_scale=1.3, radar_dt=1.0, pair_cov=weak)
+    for t1 in (36.0, 37.0):  # one and two clear pairs after the gap: still slipping
+        drive_straight(ekf, t1 - 1.0, t1, rng, odometer_scale=1.3, radar_dt=1.0)
+        assert ekf._odometer_scale_var == pytest.approx(0.3**2, rel=0.15)
+    assert ekf.odometer_slips == 1  # the same slip, not a new onset
+    drive_straight(ekf, 37.0, 39.0, rng, radar_dt=1.0)  # the wheels grip again
+    assert ekf._odometer_scale_var == ekf.params.odometer_scale_sigma**2
+
+
 def test_odometer_travel_integrates_speed_and_restarts_after_a_silence():
     travel = _OdometerTravel(10.0)
     for k in range(26):
@@ -732,3 +753,29 @@ def test_a_turn_on_radar_alone_is_followed_without_the_gyro():
     assert ekf.stats[Sensor.RADAR].rejected <= 1
     assert ekf.yaw_rate == pytest.approx(rate, abs=0.05)
     assert wrap_angle(ekf.pose().yaw - 8 * rate) == pytest.approx(0.0, abs=0.02)
+
+
+def test_a_bias_step_with_a_slipping_wheel_keeps_the_heading_honest():
+    """A 0.01 rad/s gyro bias step together with a 15 % wheel slip (everything_degraded): the
+    pairs over the step disagree in translation as well, so whole pairs are gated out while the
+    heading turns. The heading that turned before the step was seen must be taken back or owned
+    up to: it enters the clone's yaw with the current one (on the current yaw alone the next
+    relative update took the variance straight out again: a 6 mrad sigma on a 20 mrad error)."""
+    rng = np.random.default_rng(8)
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 30.0, rng, radar_dt=1.0)
+    for k in range(1, 21):
+        t0, t1 = 30.0 + k - 1, 30.0 + k
+        for t in np.arange(t0 + GYRO_DT, t1 + 1e-9, GYRO_DT):
+            ekf.process_gyro(GyroSample(float(t), 0.01 + rng.normal(0.0, 0.002), 0.002))
+            if round(t / GYRO_DT) % 2 == 0:
+                speed = 1.15 * SPEED + rng.normal(0.0, 0.02)
+                ekf.process_odometer(OdometerSample(float(t), SPEED * t, speed, 0.02))
+        pair_cov = np.diag([1e-4, 1e-4, 0.5e-3**2])
+        ekf.update_relative(RelativePose(t0, t1, SPEED, 0.0, 0.0, pair_cov, 20.0))
+        if k >= 3:  # the step is seen once two pairs disagree one way
+            nees = ekf.nees(straight_truth(t1))
+            assert nees < chi2.ppf(0.975, 3), f"t = {t1}: NEES {nees:.1f}"
+    assert ekf.bias_steps >= 1
+    assert abs(ekf.pose().yaw) < 3e-3  # the radar measured the turn: it is taken back
+    assert ekf.bias == pytest.approx(0.01, abs=0.002)

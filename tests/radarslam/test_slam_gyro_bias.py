@@ -1,4 +1,7 @@
-"""A gyro bias step: the back-end follows it against the radar and the gyro's health says so."""
+"""A gyro bias step: the back-end follows it against the radar and the gyro's health says so.
+
+While the radar sees, its yaw outweighs a biased gyro's; the tracking pays off when the gyro has
+to carry the heading alone, here through a 10 s radar blackout after the step."""
 
 import pytest
 
@@ -13,9 +16,8 @@ SENSORS = [Sensor.RADAR, Sensor.GYRO, Sensor.ODOMETER]
 @pytest.fixture(scope="module")
 def bias_step_bag(tmp_path_factory):
     out = tmp_path_factory.mktemp("bias") / "bag"
-    cfg = SimulationConfig(
-        scenario=ScenarioName.ORCHARD, seed=4, duration=45.0, faults="gyro_bias_step@15:0.02"
-    )
+    faults = "gyro_bias_step@15:0.02,radar_blackout@25-35"
+    cfg = SimulationConfig(scenario=ScenarioName.ORCHARD, seed=4, duration=45.0, faults=faults)
     simulate(cfg, out)
     return out
 
