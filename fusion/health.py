@@ -32,9 +32,11 @@ How the detection-latency targets are met with the defaults:
   gate chi2.isf(1e-7, 2) = 32.2 (a 5.7-sigma step), so the first jumped fix is DEGRADED: the
   latency is one fix period (<= 1 s at >= 1 Hz) plus the EKF's reporting delay. The receiver's
   own covariance growing past 5 m is a second, NIS-independent path.
-- Radar blackout within 1 s: the median scan interval is tracked, and three missed periods mark
-  the stream LATE (DEGRADED): 0.75 s at 4 Hz, so the target holds for radars of about 3 Hz and
-  faster; FAILED follows at the 2.5 s timeout. A 1 Hz radar cannot show a blackout within 1 s.
+- Radar blackout within 1 s: the median scan interval is tracked, and 1.5 periods without a scan
+  mark the stream LATE (DEGRADED); FAILED follows at the 2.5 s timeout. The latency from the
+  onset is 0.5-1.5 periods, by where in the revolution the blackout starts: 0.5 s at 1 Hz when it
+  starts as a scan is due, up to 1.5 s when it starts just after one was published (0.125-0.375 s
+  at 4 Hz). No monitor can do much better: a missing scan shows only once it is overdue.
 - Gyro bias step of 0.02 rad/s within 10 s: detected through NIS reported by the EKF. The gyro
   window is 500 samples (5 s at 100 Hz) at p = 1 - 1e-5, whose bound on the mean is 1.29 x dof.
   On chi-square draws (10 seeds) a sustained 50 % NIS increase is caught after 1.5-4.3 s and a
@@ -164,7 +166,7 @@ class SensorHealthParams:
 
 
 _STREAM_DEFAULTS: dict[Stream, SensorHealthParams] = {
-    # 1-4 Hz panoramic radar: late after 3 periods (0.75 s at 4 Hz), failed after 2.5 s.
+    # 1-4 Hz panoramic radar: late after 1.5 periods (0.375 s at 4 Hz), failed after 2.5 s.
     # A radar's revolutions are regular: 1.5 periods of silence is already a missing scan.
     Stream.RADAR: SensorHealthParams(
         timeout_s=2.5, late_periods=1.5, fail_after_s=2.0, recover_after_s=3.0

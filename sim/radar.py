@@ -266,7 +266,9 @@ class PanoramicRadar:
         return (t, *self.traj.pose_at(t))
 
     def is_blacked_out(self, k: int) -> bool:
-        t = self.scan_time_ns(k) / NS
+        """Whether scan k falls in a blackout: judged at its publication (the end of its
+        revolution), as every other stream is at its message time."""
+        t = self.scan_end_ns(k) / NS
         return bool(active_mask(self.faults, FaultKind.RADAR_BLACKOUT, np.array([t]))[0])
 
     def scan(self, k: int) -> PolarScan:
