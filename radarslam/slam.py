@@ -32,7 +32,7 @@ from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
 from radarslam.slam_report import SlamOutcome, TreeMap, counters_dict, slam_metrics, write_outputs
 from radarslam.slam_viz import SlamLogger
-from radarslam.supervision import SupervisionRig
+from radarslam.supervision import SILENT_SCANS, SupervisionRig
 from radarslam.trajectory import Trajectory2D
 from radarslam.types import (
     FixStatus,
@@ -288,6 +288,7 @@ class SlamRun:
         self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
         self.scans = 0
         self.last_scan_t = -math.inf
+        self.scan_period: float | None = None  # s, between the first two scans
         self.now = -math.inf
         self._output_poses: list[PoseEstimate] = []  # `output()` so far
         self._output_modes: list[str] = []
@@ -299,10 +300,22 @@ class SlamRun:
             self._scan(record)
         else:
             self._sample(record)
+            self._release_if_radar_silent()
             if self.backend.due():  # else the step would finalise nothing (most samples)
                 self._graph(self.backend.advance)
         if self.rig is not None:
             self.rig.tick(self.now)
+
+    def _release_if_radar_silent(self) -> None:
+        """Scans the post-processing holds go to the graph once the radar has been silent for
+        SILENT_SCANS periods (as the supervisor judges it): the scans that would release them may
+        not come for a while, and their poses would come out after the EKF's for later times."""
+        period = self.scan_period
+        if not self.smoother.held or period is None:
+            return
+        if self.now - self.last_scan_t > SILENT_SCANS * period:
+            for held in self.smoother.flush():
+                self._submit(held)
 
     def _sample(self, record: object) -> None:
         rig, sensors = self.rig, self.sensors
@@ -336,6 +349,8 @@ class SlamRun:
                 f"scan {self.scans + 1} at t={scan.t:.6f} s is not after the previous one"
             )
         self.scans += 1
+        if self.scan_period is None and math.isfinite(self.last_scan_t):
+            self.scan_period = scan.t - self.last_scan_t
         rel = self.last_pair = self._radar_pair(scan)
         self.last_scan_t = scan.t
         self._close_loops(scan)

@@ -55,10 +55,15 @@ def test_radar_blackout_hands_the_pose_to_the_ekf_and_back(tmp_path, capsys):
     modes = np.array([r[1] for r in rows])
     inside = (t > 18) & (t < 25)
     assert inside.sum() >= 5 and set(modes[inside]) <= {"EKF", "DEAD_RECKONING"}
+    # Every scan before the blackout (the last is published at 14 s) keeps its graph pose: the
+    # post-processing lets go of the scans it holds once the radar falls silent.
+    before = t < 14.0
+    np.testing.assert_allclose(t[before], np.arange(14) + 0.5)
+    assert set(modes[before]) == {"GRAPH"}
     assert modes[-1] == "GRAPH" and modes[0] == "GRAPH"
     events = (out / "health_events.csv").read_text()
     assert "radar,ok,degraded" in events and "radar,degraded,failed" in events
-    assert json.loads((out / "metrics.json").read_text())["ate_rmse"] < 1.0
+    assert json.loads((out / "metrics.json").read_text())["ate_rmse"] < 0.5
 
 
 def test_radar_only_and_batch_mode(orchard_bag, tmp_path, capsys):
