@@ -57,6 +57,53 @@ def find_peak(surface: np.ndarray) -> Peak:
     return Peak(shift, peak_to_sidelobe(surface, index), surface)
 
 
+def interpolated_peak(surface: np.ndarray) -> Peak:
+    """Peak of a real circular correlation surface, refined per axis on the band-limited
+    interpolation of the line through the integer maximum.
+
+    A parabola through three samples errs by up to 0.1 bin on a phase-correlation peak (too far
+    from the integer for a quarter-bin offset, too close for three quarters): 4 cm per Navtech
+    pair. The line's DFT gives its continuous interpolation; Newton steps on it from the
+    parabola's vertex find the maximum. The DFT is Hann-weighted first, which keeps a symmetric
+    peak where it is: whitening gives the maps' finest detail (point targets drawn bilinearly,
+    locked to the pixels) full weight, and it pulls the peak toward whole cells (Navtech
+    orchard: a forward bias of 3.5 % at 0.96 cells per pair, 2.2 % weighted; -5.6 % and -1.3 %
+    at 1.28 cells).
+    """
+    index = np.unravel_index(int(np.argmax(surface)), surface.shape)
+    shift = np.empty(surface.ndim)
+    for axis, i in enumerate(index):
+        line = surface[tuple(slice(None) if ax == axis else j for ax, j in enumerate(index))]
+        n = len(line)
+        start = parabolic_offset(float(line[i - 1]), float(line[i]), float(line[(i + 1) % n]))
+        offset = _line_maximum(np.fft.fft(np.roll(line, -i)), start)
+        signed = i if i <= n // 2 else i - n
+        shift[axis] = signed + offset
+    return Peak(shift, peak_to_sidelobe(surface, index), surface)
+
+
+NEWTON_STEPS = 4  # from the parabola's vertex: converged to ~1e-6 bin after 3
+
+
+def _line_maximum(line_hat: np.ndarray, start: float) -> float:
+    """Offset from bin 0 of the maximum near `start` of the band-limited signal whose DFT is
+    `line_hat` (the integer maximum rolled to bin 0); `start` if Newton's steps leave the peak."""
+    frequency = np.fft.fftfreq(len(line_hat))
+    line_hat = line_hat * np.cos(np.pi * frequency) ** 2  # Hann: 1 at 0, 0 at Nyquist
+    w = 2j * np.pi * frequency  # d/dx of exp(2 pi i k x / n), per frequency
+    x = start
+    for _ in range(NEWTON_STEPS):
+        terms = line_hat * np.exp(w * x)
+        slope = float((w * terms).sum().real)
+        curvature = float((w * w * terms).sum().real)
+        if curvature >= 0.0:  # not at a maximum: the surface is flat or noisy here
+            return start
+        x -= slope / curvature
+        if abs(x) > 0.5 + 1e-9:
+            return start
+    return float(x)
+
+
 def peak_to_sidelobe(surface: np.ndarray, index: tuple) -> float:
     mask = np.ones(surface.shape, dtype=bool)
     window = tuple(

@@ -367,11 +367,13 @@ class RadarOdometry:
     # 300 s runs, 1464 valid pairs, two with the radar 10-15 dB weaker; Navtech: one 150 s run,
     # 599 pairs) by Gaussian likelihood, core and tail together.
     # Core: the errors shrink as 1/PSR, in map cells for position and theta bins for yaw; at the
-    # K2Pi's PSRs of ~220 and ~20, 0.007 m and 0.4 mrad. Sigma x PSR: dx 4.3 cells, dy 3.1, yaw
-    # 0.86 bins (Navtech, 0.39 m cells: dy 2.5, yaw 0.76; dy taken 3.0 between the two). The
-    # former one cell / bin at PSR 6 was 1.4x (dx) to 7x (yaw) too wide in sigma.
-    ALONG_CELLS = 4.3  # dx sigma x translation PSR, in map cells
-    ACROSS_CELLS = 3.0  # dy sigma x translation PSR
+    # K2Pi's PSRs of ~220 and ~20, 0.011 m and 0.4 mrad. Sigma x PSR (K2Pi, with the tail below):
+    # dx 6.3 cells, dy 4.8, yaw 0.89 bins; Navtech (0.39 m cells): dx 9.8 (mostly a forward bias
+    # of ~2 % at its orchard speed), dy 4.5, yaw 0.75. Refitted for the band-limited sub-cell
+    # peak (frontend.correlation.interpolated_peak), whose per-pair spread is larger than the
+    # parabola's (dx 4.3, dy 3.1 cells) on the K2Pi, because the parabola locked pairs to cells.
+    ALONG_CELLS = 6.5  # dx sigma x translation PSR, in map cells
+    ACROSS_CELLS = 4.8  # dy sigma x translation PSR
     YAW_BINS = 0.85  # yaw sigma x rotation PSR, in theta bins (pi / n_theta)
     # Tail: a pair whose peaks are weaker than this run's usual ones (a headland turn, whose two
     # scans are smeared differently) errs by up to ~10x the core at the same PSR, so the PSR

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import fft as sfft
 
-from frontend.correlation import find_peak, normalised_cross_power
+from frontend.correlation import interpolated_peak, normalised_cross_power
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ class TranslationCorrelator:
         """d such that derotated(q) = previous(q + d); image rows are -x, columns -y."""
         cross = normalised_cross_power(self.spectrum(derotated), previous_hat)
         surface = sfft.irfft2(cross, s=self.taper.shape, workers=1)
-        peak = find_peak(surface)
+        peak = interpolated_peak(surface)
         return TranslationEstimate(
             float(peak.shift[0] * self.cell_size),
             float(peak.shift[1] * self.cell_size),
