@@ -11,6 +11,7 @@ correlation, empty or featureless scan) is flagged invalid rather than given zer
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 from scipy import fft as sfft
@@ -25,7 +26,7 @@ from frontend.rotation import (
     SignatureGrid,
     radial_taper,
 )
-from frontend.translation import TranslationCorrelator, TranslationEstimate
+from frontend.translation import SubCell, TranslationCorrelator, TranslationEstimate
 from radarslam.types import PolarScan, PowerEncoding, RelativePose, Window
 
 ROTATION_MAP_PIXELS = 512
@@ -50,6 +51,7 @@ class OdometryParams:
     deskew: bool = True  # move every ray to the scan time using the previous motion estimate
     translation_binning: int = 1  # correlate translation on a map binned by this factor per side
     refine_rotation: bool = True  # correct the signature's angle on the aligned maps' rings
+    subcell: SubCell = SubCell.PARABOLA  # translation peak refinement (radarslam.odometry picks)
 
     @property
     def n_pixels(self) -> int:
@@ -164,7 +166,7 @@ class RadarOdometry:
         )
         tb = self.p.translation_binning
         self.translation = TranslationCorrelator(
-            radial_taper(self.p.n_pixels // tb), self.p.cell_size * tb
+            radial_taper(self.p.n_pixels // tb), self.p.cell_size * tb, self.p.subcell
         )
         self.rings = RingCorrelator(self.p.n_pixels // tb, self.p.cell_size * tb)
         self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
@@ -366,14 +368,16 @@ class RadarOdometry:
     # The pair covariance, fitted on simulated orchard runs against the ground truth (K2Pi: five
     # 300 s runs, 1464 valid pairs, two with the radar 10-15 dB weaker; Navtech: one 150 s run,
     # 599 pairs) by Gaussian likelihood, core and tail together.
-    # Core: the errors shrink as 1/PSR, in map cells for position and theta bins for yaw; at the
-    # K2Pi's PSRs of ~220 and ~20, 0.011 m and 0.4 mrad. Sigma x PSR (K2Pi, with the tail below):
-    # dx 6.3 cells, dy 4.8, yaw 0.89 bins; Navtech (0.39 m cells): dx 9.8 (mostly a forward bias
-    # of ~2 % at its orchard speed), dy 4.5, yaw 0.75. Refitted for the band-limited sub-cell
-    # peak (frontend.correlation.interpolated_peak), whose per-pair spread is larger than the
-    # parabola's (dx 4.3, dy 3.1 cells) on the K2Pi, because the parabola locked pairs to cells.
-    ALONG_CELLS = 6.5  # dx sigma x translation PSR, in map cells
-    ACROSS_CELLS = 4.8  # dy sigma x translation PSR
+    # Core: the errors shrink as 1/PSR, in map cells for position and theta bins for yaw.
+    # Sigma x PSR (dx, dy) per sub-cell method, fitted with the tail below: parabola (K2Pi
+    # orchard) 4.3 and 3.1 cells, yaw 0.86 bins; at its PSRs of ~220 and ~20, 0.007 m and
+    # 0.4 mrad. Band-limited (Navtech orchard, 0.39 m cells) 9.8 and 4.5 cells, yaw 0.75 bins;
+    # its dx sigma is mostly a forward bias of ~2 % at that run's speed. The former one cell /
+    # bin at PSR 6 was 1.4x (dx) to 7x (yaw) too wide in sigma.
+    CORE_CELLS: ClassVar[dict[SubCell, tuple[float, float]]] = {
+        SubCell.PARABOLA: (4.3, 3.0),  # dx, dy
+        SubCell.BAND_LIMITED: (9.8, 4.5),
+    }
     YAW_BINS = 0.85  # yaw sigma x rotation PSR, in theta bins (pi / n_theta)
     # Tail: a pair whose peaks are weaker than this run's usual ones (a headland turn, whose two
     # scans are smeared differently) errs by up to ~10x the core at the same PSR, so the PSR
@@ -411,5 +415,6 @@ class RadarOdometry:
         drop = (self.DROP_SCALE * (1.0 - rho)) ** self.DROP_POWER
         inflation = min(1.0 + drop, self.MAX_INFLATION)
         cell = self.p.cell_size * inflation / trans
+        along, across = self.CORE_CELLS[self.p.subcell]
         s_yaw = self.YAW_BINS * (np.pi / self.p.n_theta) * inflation / rot
-        return np.diag([(self.ALONG_CELLS * cell) ** 2, (self.ACROSS_CELLS * cell) ** 2, s_yaw**2])
+        return np.diag([(along * cell) ** 2, (across * cell) ** 2, s_yaw**2])

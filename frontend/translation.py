@@ -8,11 +8,19 @@ the frame of scan k.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from scipy import fft as sfft
 
-from frontend.correlation import interpolated_peak, normalised_cross_power
+from frontend.correlation import find_peak, interpolated_peak, normalised_cross_power
+
+
+class SubCell(StrEnum):
+    """How the translation peak is refined between cells (see RadarOdometry._covariance)."""
+
+    PARABOLA = "parabola"  # three samples per axis: little spread, pulled toward whole cells
+    BAND_LIMITED = "band-limited"  # frontend.correlation.interpolated_peak: unbiased, wider
 
 
 @dataclass(frozen=True)
@@ -43,9 +51,12 @@ class TranslationCorrelator:
     The spectrum of a map is computed once (`spectrum`) and reused when it becomes the previous map.
     """
 
-    def __init__(self, taper: np.ndarray, cell_size: float):
+    def __init__(
+        self, taper: np.ndarray, cell_size: float, subcell: SubCell = SubCell.BAND_LIMITED
+    ):
         self.taper = taper
         self.cell_size = cell_size
+        self.find_peak = interpolated_peak if subcell is SubCell.BAND_LIMITED else find_peak
 
     def spectrum(self, image: np.ndarray) -> np.ndarray:
         return sfft.rfft2(image * self.taper, workers=1)
@@ -54,7 +65,7 @@ class TranslationCorrelator:
         """d such that derotated(q) = previous(q + d); image rows are -x, columns -y."""
         cross = normalised_cross_power(self.spectrum(derotated), previous_hat)
         surface = sfft.irfft2(cross, s=self.taper.shape, workers=1)
-        peak = interpolated_peak(surface)
+        peak = self.find_peak(surface)
         return TranslationEstimate(
             float(peak.shift[0] * self.cell_size),
             float(peak.shift[1] * self.cell_size),

@@ -10,7 +10,7 @@ import numpy as np
 from frontend.odometry import ROTATION_MAP_PIXELS, OdometryParams, RadarOdometry
 from frontend.postprocess import Mode, OnlinePostprocessor, postprocess
 from frontend.rotation import RotationMethod, correlation_curve
-from frontend.translation import centred_surface
+from frontend.translation import SubCell, centred_surface
 from radarslam.datasets import open_dataset
 from radarslam.errors import DatasetError
 from radarslam.simulation import Progress
@@ -34,9 +34,17 @@ def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> 
     pixels the correlations need; then ~512 pixels, drawn from range bins averaged to the cell."""
     max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
     cell = scan.range_resolution
+    subcell = SubCell.PARABOLA
     if 2 * max_range / cell > 1.5 * ROTATION_MAP_PIXELS:
         cell = 2 * max_range / (ROTATION_MAP_PIXELS - 1)
-    return OdometryParams(method=method, cell_size=cell, max_range=max_range, deskew=deskew)
+        # Bins averaged to a coarser cell draw point targets sharper than a cell: a parabola's
+        # pull toward whole cells is then a bias of 2-6 % of dx (Navtech). Where the cell is the
+        # bin (K2Pi), its smaller spread keeps the EKF consistent (canopy NEES in bounds 97 %,
+        # 89 % band-limited) and the drift is the same.
+        subcell = SubCell.BAND_LIMITED
+    return OdometryParams(
+        method=method, cell_size=cell, max_range=max_range, deskew=deskew, subcell=subcell
+    )
 
 
 def _n_bins(scan: PolarScan) -> int:

@@ -2,6 +2,9 @@ import numpy as np
 import pytest
 
 from frontend.odometry import OdometryParams, RadarOdometry, antenna_direction, pool_range
+from frontend.rotation import RotationMethod
+from frontend.translation import SubCell
+from radarslam.odometry import params_for
 from radarslam.types import PolarScan, PowerEncoding
 from sim.motion import MotionParams, MotionSegment, simulate_motion
 from sim.radar import K2PI, NAVTECH, PanoramicRadar
@@ -141,3 +144,14 @@ def test_byte_scans_give_the_float_intensity_pooled_to_the_map_cell():
     reach_bins = (1.1 * 100.0 + 0.39 - 0.0219) / 0.0438
     assert level.shape == (40, int((np.ceil(reach_bins) + 2) // 8))  # what the map can see
     np.testing.assert_allclose(level, want[:, : level.shape[1]], atol=1e-4)
+
+
+def test_pooled_maps_refine_the_translation_band_limited_and_bin_maps_by_parabola():
+    navtech = params_for(u8_scan(np.zeros((40, 3768), np.uint8)), RotationMethod.RADON)
+    assert navtech.cell_size > 0.3 and navtech.subcell is SubCell.BAND_LIMITED
+    k2pi = u8_scan(np.zeros((360, 267), np.uint8), dr=K2PI.range_resolution)
+    assert params_for(k2pi, RotationMethod.RADON).subcell is SubCell.PARABOLA
+    along = {
+        s: RadarOdometry(OdometryParams(subcell=s))._covariance(20, 100)[0, 0] for s in SubCell
+    }
+    assert along[SubCell.BAND_LIMITED] > 4 * along[SubCell.PARABOLA]  # (9.8 / 4.3)^2 cells

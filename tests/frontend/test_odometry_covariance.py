@@ -22,14 +22,15 @@ def test_core_sigmas_are_cells_and_bins_over_the_psr():
     odo = RadarOdometry(K2PI_MAP)
     cell = odo.p.cell_size
     first = sigmas(odo, *USUAL)  # no history yet: the core alone
+    along, across = RadarOdometry.CORE_CELLS[odo.p.subcell]
     expected = [
-        RadarOdometry.ALONG_CELLS * cell / USUAL[1],
-        RadarOdometry.ACROSS_CELLS * cell / USUAL[1],
+        along * cell / USUAL[1],
+        across * cell / USUAL[1],
         RadarOdometry.YAW_BINS * BIN / USUAL[0],
     ]
     np.testing.assert_allclose(first, expected)
-    # K2Pi orchard pairs err by ~0.011 m (dx), 0.008 m (dy) and 0.4 mrad at these PSRs
-    assert first[0] == pytest.approx(0.011, rel=0.2) and first[2] == pytest.approx(4e-4, rel=0.2)
+    # K2Pi orchard pairs err by ~0.007 m (dx), 0.005 m (dy) and 0.4 mrad at these PSRs
+    assert first[0] == pytest.approx(0.0075, rel=0.2) and first[2] == pytest.approx(4e-4, rel=0.2)
     sharper = sigmas(RadarOdometry(K2PI_MAP), 2 * USUAL[0], 2 * USUAL[1])
     np.testing.assert_allclose(sharper, first / 2)
 
