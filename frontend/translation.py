@@ -51,9 +51,7 @@ class TranslationCorrelator:
     The spectrum of a map is computed once (`spectrum`) and reused when it becomes the previous map.
     """
 
-    def __init__(
-        self, taper: np.ndarray, cell_size: float, subcell: SubCell = SubCell.BAND_LIMITED
-    ):
+    def __init__(self, taper: np.ndarray, cell_size: float, subcell: SubCell = SubCell.PARABOLA):
         self.taper = taper
         self.cell_size = cell_size
         self.find_peak = interpolated_peak if subcell is SubCell.BAND_LIMITED else find_peak
