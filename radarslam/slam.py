@@ -52,6 +52,7 @@ from viz.rerun_log import NullSink, Sink
 
 FILLED_PAIR_INFLATION = 10.0  # covariance of a pair the post-processing filled in
 MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
+SCAN_INTERVALS_KEPT = 9  # scan intervals whose median is the scan period (robust to one odd gap)
 # m around the latest estimate where loop candidates may lie: the scans the post-processing
 # holds back (about 15 m of driving) plus the few metres a place match spans.
 LOOP_SEARCH_RADIUS = 25.0
@@ -288,7 +289,8 @@ class SlamRun:
         self.live = LiveError(absolute=Sensor.GNSS in self.sensors)
         self.scans = 0
         self.last_scan_t = -math.inf
-        self.scan_period: float | None = None  # s, between the first two scans
+        self.scan_period: float | None = None  # s, the median of the latest scan intervals
+        self._scan_intervals: deque[float] = deque(maxlen=SCAN_INTERVALS_KEPT)
         self.now = -math.inf
         self._output_poses: list[PoseEstimate] = []  # `output()` so far
         self._output_modes: list[str] = []
@@ -349,8 +351,9 @@ class SlamRun:
                 f"scan {self.scans + 1} at t={scan.t:.6f} s is not after the previous one"
             )
         self.scans += 1
-        if self.scan_period is None and math.isfinite(self.last_scan_t):
-            self.scan_period = scan.t - self.last_scan_t
+        if math.isfinite(self.last_scan_t):
+            self._scan_intervals.append(scan.t - self.last_scan_t)
+            self.scan_period = float(np.median(self._scan_intervals))
         rel = self.last_pair = self._radar_pair(scan)
         self.last_scan_t = scan.t
         self._close_loops(scan)
