@@ -43,18 +43,7 @@ def parabolic_offset(left: float, centre: float, right: float) -> float:
 
 def find_peak(surface: np.ndarray) -> Peak:
     """Peak of a circular correlation surface (any dimension), refined per axis by a parabola."""
-    index = np.unravel_index(int(np.argmax(surface)), surface.shape)
-    shift = np.empty(surface.ndim)
-    for axis, i in enumerate(index):
-        n = surface.shape[axis]
-        sample = [
-            tuple((i + d) % n if ax == axis else j for ax, j in enumerate(index))
-            for d in (-1, 0, 1)
-        ]
-        offset = parabolic_offset(*(float(surface[s]) for s in sample))
-        signed = i if i <= n // 2 else i - n
-        shift[axis] = signed + offset
-    return Peak(shift, peak_to_sidelobe(surface, index), surface)
+    return _refined_peak(surface, _parabola_at)
 
 
 def interpolated_peak(surface: np.ndarray) -> Peak:
@@ -70,16 +59,25 @@ def interpolated_peak(surface: np.ndarray) -> Peak:
     orchard: a forward bias of 3.5 % at 0.96 cells per pair, 2.2 % weighted; -5.6 % and -1.3 %
     at 1.28 cells).
     """
+    return _refined_peak(
+        surface, lambda line, i: _line_maximum(np.fft.fft(np.roll(line, -i)), _parabola_at(line, i))
+    )
+
+
+def _refined_peak(surface: np.ndarray, offset_of) -> Peak:
+    """The integer maximum, each axis refined by `offset_of(line through it, index on line)`."""
     index = np.unravel_index(int(np.argmax(surface)), surface.shape)
     shift = np.empty(surface.ndim)
     for axis, i in enumerate(index):
         line = surface[tuple(slice(None) if ax == axis else j for ax, j in enumerate(index))]
         n = len(line)
-        start = parabolic_offset(float(line[i - 1]), float(line[i]), float(line[(i + 1) % n]))
-        offset = _line_maximum(np.fft.fft(np.roll(line, -i)), start)
         signed = i if i <= n // 2 else i - n
-        shift[axis] = signed + offset
+        shift[axis] = signed + offset_of(line, i)
     return Peak(shift, peak_to_sidelobe(surface, index), surface)
+
+
+def _parabola_at(line: np.ndarray, i: int) -> float:
+    return parabolic_offset(float(line[i - 1]), float(line[i]), float(line[(i + 1) % len(line)]))
 
 
 NEWTON_STEPS = 4  # from the parabola's vertex: converged to ~1e-6 bin after 3
