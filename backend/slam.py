@@ -409,14 +409,13 @@ class RadarSlam:
         sigma = math.sqrt(float(np.asarray(raw.covariance)[2, 2]))
         if abs(math.remainder(radar.dyaw - raw.dyaw, math.tau)) <= TRUSTED_MOVE_SIGMAS * sigma:
             return radar
-        samples = self.gyro.window(prev.t, kf.t)
         try:
-            gyro = integrate_yaw(samples, prev.t, kf.t) if len(samples) >= 2 else None
+            gyro = self._gyro_turn(prev, kf)
         except SampleGapError:
             gyro = None
         if gyro is None:
             return radar
-        turn = self.gyro_bias.compensate(prev.t, kf.t, *gyro)[0]
+        turn = gyro[0]
         if abs(math.remainder(raw.dyaw - turn, math.tau)) < abs(
             math.remainder(radar.dyaw - turn, math.tau)
         ):
@@ -425,14 +424,19 @@ class RadarSlam:
         return radar
 
     def _yaw_increment(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
-        samples = self.gyro.window(prev.t, kf.t)
-        if len(samples) < 2:
-            return None
         try:
-            dyaw, var = integrate_yaw(samples, prev.t, kf.t)
+            return self._gyro_turn(prev, kf)
         except SampleGapError:
             self.counters.sensor_gaps += 1
             return None
+
+    def _gyro_turn(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
+        """Bias-compensated gyro yaw increment and its variance between two keyframes (None
+        without samples); raises SampleGapError across a gap in them."""
+        samples = self.gyro.window(prev.t, kf.t)
+        if len(samples) < 2:
+            return None
+        dyaw, var = integrate_yaw(samples, prev.t, kf.t)
         return self.gyro_bias.compensate(prev.t, kf.t, dyaw, var)
 
     def _distance(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
