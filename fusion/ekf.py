@@ -90,6 +90,9 @@ READMIT_SHARE = 0.5
 # a bias is only suspected while most of the window's fixes pass the gate (see _gnss_biased)
 MAX_GATED_SHARE = 0.6
 READMIT_PROBABILITY = 0.95  # chi-square quantile the window's mean NIS must be below to clear
+# a fix whose reported variance is this many times the receiver's nominal one is flagged by it
+FLAGGED_VARIANCE_RATIO = 2.0
+NOMINAL_VARIANCE_SPAN = 60.0  # s: the nominal variance is the smallest reported over this span
 SLIP_SPAN_TOLERANCE = 0.1  # share of odometer_slip_persistence that pair timing may be off
 MIN_PAIR_TRAVEL_SIGMAS = 10.0  # a radar pair measures the odometer scale once it moved this far
 
@@ -406,6 +409,8 @@ class _BiasMonitor:
     def __init__(self, span: float) -> None:
         self.span = span
         self.suspect = False  # the sensor is held out until its window is consistent again
+        self.flagged_onset = False  # the receiver flagged its fixes (a larger variance) at onset
+        self._variances: deque[tuple[float, float]] = deque()
         self._innovations: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._corrections: deque[tuple[float, np.ndarray]] = deque()
         self._passed: deque[tuple[float, bool]] = deque()
@@ -421,6 +426,17 @@ class _BiasMonitor:
     def observe(self, t: float, y: np.ndarray, r: np.ndarray) -> None:
         self._innovations.append((t, y, r))
         _prune(self._innovations, t - self.span)
+
+    def flagged(self, t: float, r: np.ndarray) -> bool:
+        """Whether the receiver flags this fix: its reported variance is well above the smallest
+        it reported over NOMINAL_VARIANCE_SPAN s before (a receiver sees part of a multipath).
+        Fixes held out for a bias do not count, so a long bias never becomes nominal."""
+        variance = float(np.trace(r))
+        if not self.suspect or not self._variances:
+            self._variances.append((t, variance))
+            _prune(self._variances, t - NOMINAL_VARIANCE_SPAN)
+        nominal = min(v for _, v in self._variances)
+        return variance > FLAGGED_VARIANCE_RATIO * nominal
 
     def count(self, t: float, in_gate: bool) -> None:
         """Every measurement, whether it passed the per-update gate."""
@@ -717,8 +733,14 @@ class FallbackEkf(ExtendedKalmanFilter):
             self._record_held_out(fix.t, z - hx, h @ self.P @ h.T + r)
             return False
         before = self.x[:N_CORE].copy()
-        applied = self._gated_update(Sensor.GNSS, fix.t, z, hx, h, r)
-        if applied:
+        forced = self.stats[Sensor.GNSS].forced
+        widens = not self._gnss_bias.suspect
+        applied = self._gated_update(Sensor.GNSS, fix.t, z, hx, h, r, relock_widens=widens)
+        if self.stats[Sensor.GNSS].forced > forced:
+            # the innovations held were taken against the lost state
+            self._gnss_bias.forget()
+            self._gnss_bias.suspect = False
+        elif applied:
             change = self.x[:N_CORE] - before
             change[IYAW] = wrap(change[IYAW])
             self._gnss_bias.applied(fix.t, change)
@@ -737,8 +759,21 @@ class FallbackEkf(ExtendedKalmanFilter):
         (`_BiasMonitor`): GNSS is held out from its onset until the window's mean is consistent.
 
         At the onset the state changes that the window's applied fixes made are added to the
-        core covariance: the filter owns up to how far the bias already pulled it."""
+        core covariance: the filter owns up to how far the bias already pulled it.
+
+        When the receiver flagged the onset (`_BiasMonitor.flagged`), its flag decides instead:
+        flagged fixes stay out, the first unflagged one ends the hold-out. The window alone
+        readmitted a long bias once the filter's sigma had grown to cover it, and then gated
+        out the clean fixes after it (everything_degraded seed 7: NEES in bounds 53 % -> 94 %,
+        EKF max error 2.7 -> 0.8 m)."""
         monitor = self._gnss_bias
+        flagged = monitor.flagged(t, r)
+        if monitor.suspect and monitor.flagged_onset:
+            if flagged:
+                return True  # the receiver still flags what the innovations showed biased
+            # it flagged the biased fixes and no longer does: the bias has ended
+            monitor.forget()
+            monitor.suspect = False
         hph = h @ self.P @ h.T
         in_gate = _nis(y, hph + r) <= self._gate(len(y))
         monitor.count(t, in_gate)
@@ -753,7 +788,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         if monitor.suspect:
             # Cleared only by a window that looks unbiased (hysteresis: the onset needed the gate)
             # and holds enough fixes to average the noise away.
-            cleared = nis <= chi2.ppf(READMIT_PROBABILITY, len(y))
+            cleared = nis <= chi2.ppf(READMIT_PROBABILITY, len(y)) and not flagged
             monitor.suspect = not (cleared and monitor.extent >= READMIT_SHARE * monitor.span)
             return monitor.suspect
         if nis <= self._gate(len(y)):
@@ -761,6 +796,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         owed = monitor.owed()
         self.P[:N_CORE, :N_CORE] += np.outer(owed, owed)
         monitor.suspect = True
+        monitor.flagged_onset = flagged
         self.gnss_biases += 1
         return True
 
@@ -1042,8 +1078,13 @@ class FallbackEkf(ExtendedKalmanFilter):
         h: np.ndarray,
         r: np.ndarray,
         angle_rows: tuple[int, ...] = (),
+        relock_widens: bool = False,
     ) -> bool:
-        """Chi-square gate, then filterpy's (Joseph-form) update; records the NIS at time t."""
+        """Chi-square gate, then filterpy's (Joseph-form) update; records the NIS at time t.
+
+        With `relock_widens` a relock takes the filter, not the sensor, to be lost: the
+        covariance is first widened by the innovation (mapped to the state), so that the forced
+        update moves the state onto the measurement and the covariance owns the jump."""
         stats = self.stats[sensor]
         residual = _residual(angle_rows)
         y = residual(z, hx)
@@ -1056,6 +1097,9 @@ class FallbackEkf(ExtendedKalmanFilter):
         stats.history.append(NisRecord(float(t), nis, len(z), accepted))
         if not accepted:
             return False
+        if relock_widens and nis > self._gate(len(z)):
+            jump = np.linalg.pinv(h) @ y
+            self.P = self.P + np.outer(jump, jump)
         self._update(z, hx, h, r, residual)
         self._normalise()
         stats.accepted += 1

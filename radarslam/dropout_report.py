@@ -16,7 +16,10 @@ report.json::
 Errors are position errors in metres against the ground truth: ate_rmse is their RMS, max_err
 the largest, final_err the last. detect_latency_s is the time from the scenario's fault onset (its
 earliest window start) to the first health transition out of OK, after the onset, of a sensor that
-one of the faults starting then affects (None without such an event, or without a fault).
+one of the faults starting then affects (None without such an event, or without a fault); 0 when
+such a sensor is already out of OK at the onset (the simulated receiver's own random multipath
+can start just before an injected jump: the monitor flags the sensor through the fault, and the
+next transition, one fault later, would be no measure of it).
 mode_time_s adds, per output mode, the time until the next output pose. nees_in_bounds (the
 `ekf` estimator only) is the share of its poses whose NEES lies in the two-sided 95 % chi-square
 interval with 3 dof. A std is None with fewer
@@ -99,10 +102,16 @@ def detect_latency(
     onset, sensors = onset_and_sensors(faults)
     if onset is None:
         return None
+    state: dict[str, str] = {}  # per sensor, the state it entered last
     for t, sensor, old, new, _reason in sorted(events, key=lambda e: float(e[0])):
-        out_of_ok = str(old).lower() == OK_STATE and str(new).lower() != OK_STATE
-        if out_of_ok and str(sensor) in sensors and float(t) >= onset - TIME_EPS:
-            return max(0.0, float(t) - onset)
+        if str(sensor) not in sensors:
+            continue
+        if float(t) >= onset - TIME_EPS:
+            if any(s != OK_STATE for s in state.values()):
+                return 0.0  # already flagged at the onset (an earlier fault of its own)
+            if str(old).lower() == OK_STATE and str(new).lower() != OK_STATE:
+                return max(0.0, float(t) - onset)
+        state[str(sensor)] = str(new).lower()
     return None
 
 

@@ -681,6 +681,41 @@ def test_unbiased_gnss_is_never_held_out():
     assert ekf.stats[Sensor.GNSS].accepted == 300
 
 
+def test_a_long_bias_the_receiver_flags_is_held_out_until_it_stops_flagging():
+    """90 s of a 3 m offset reported as 0.9 m (nominally 0.5 m). While the filter's own sigma
+    grows, the window's mean innovation turns consistent with it: without the receiver's flag the
+    biased fixes were readmitted and absorbed (350 of 450, NEES 884), and the clean fixes after it
+    were then gated out (68 of 150 accepted, 1.2 m off)."""
+    rng = np.random.default_rng(5)
+    pair_cov = np.diag([1e-3, 1e-3, 1e-6])
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 20.0, rng, pair_cov=pair_cov)
+    before = ekf.stats[Sensor.GNSS].accepted
+    biased = {"gnss_offset": (0.0, 3.0), "gnss_sigma": 0.9, "odometer_scale": 1.03}
+    drive_straight(ekf, 20.0, 110.0, rng, pair_cov=pair_cov, **biased)
+    assert ekf.stats[Sensor.GNSS].accepted <= before + 10  # of 450
+    assert ekf.nees(straight_truth(110.0)) < chi2.ppf(0.975, 3)
+    before = ekf.stats[Sensor.GNSS].accepted
+    drive_straight(ekf, 110.0, 140.0, rng, pair_cov=pair_cov)  # unflagged and unbiased again
+    assert ekf.stats[Sensor.GNSS].accepted >= before + 140  # of 150
+    assert abs(ekf.x[1]) < 0.2
+    assert ekf.nees(straight_truth(140.0)) < chi2.ppf(0.975, 3)
+
+
+def test_a_gnss_relock_widens_the_covariance_of_a_lost_filter():
+    """A filter 4 m off with an on-track covariance gates out every fix; the relock takes the
+    filter to be lost and owns the jump (a bare forced update left NEES ~500)."""
+    rng = np.random.default_rng(7)
+    ekf = straight_filter()
+    drive_straight(ekf, 0.0, 20.0, rng)
+    ekf.x[1] += 4.0
+    drive_straight(ekf, 20.0, 40.0, rng)
+    assert ekf.stats[Sensor.GNSS].forced == 1
+    assert ekf.stats[Sensor.GNSS].accepted == 150  # 100 before, 50 after the relock
+    assert abs(ekf.x[1]) < 0.3
+    assert ekf.nees(straight_truth(40.0)) < chi2.ppf(0.975, 3)
+
+
 def test_a_slipping_odometer_gives_way_to_the_radar():
     """30 % wheel slip, far beyond the modelled 3 % scale error: the radar (one pair a second, as
     the orchard radar) keeps the speed instead of being gated out by an over-trusted odometer."""

@@ -215,8 +215,9 @@ def test_metrics_of_one_run():
     modes = ["GRAPH"] * 8 + ["EKF"] * 6 + ["GRAPH"] * 6
     events = [
         (1.0, "gnss", "ok", "degraded", "early: before the onset"),
+        (2.0, "gnss", "degraded", "recovering", "good again"),
+        (3.0, "gnss", "recovering", "ok", "recovered before the onset"),
         (4.2, "radar", "ok", "failed", "timeout"),
-        (5.0, "gnss", "degraded", "failed", "not out of OK"),
         (6.5, "gnss", "ok", "degraded", "no_fix"),
     ]
     faults = [{"kind": "gnss_outage", "start": 4.0, "end": 8.0}]
@@ -230,6 +231,9 @@ def test_metrics_of_one_run():
     assert detect_latency(events, [{"kind": "gyro_bias_step", "start": 4.0, "end": 9}]) is None
     radar = [{"kind": "radar_blackout", "start": 4.0, "end": 5.0}]
     assert detect_latency(events, radar) == pytest.approx(0.2)
+    # flagged at the onset by an earlier fault (no transition of its own): detected at once
+    early = [{"kind": "gnss_outage", "start": 1.5, "end": 8.0}]
+    assert detect_latency(events, early) == 0.0
     assert mode_times(t, [""] * len(t)) == {}
 
 
