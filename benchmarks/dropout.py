@@ -15,6 +15,10 @@ the targets that the chosen scenarios allow:
 
     python benchmarks/dropout.py [--faults LIST] [--seeds N] [--duration S] [--workers N]
                                  [--estimators LIST] [--out DIR]
+    python benchmarks/dropout.py --report DIR   # the tables and targets of a finished sweep
+
+`--report` reads DIR/report.json of any sweep, e.g. the full one of `radarslam dropout orchard
+--faults all --seeds 10 --workers 2 --out DIR`, and prints its tables and targets (no cost).
 
 Example covering every target: --faults clean,gnss_outage_120s,gnss_multipath,radar_blackout_30s,
 gyro_bias_step
@@ -159,20 +163,23 @@ def print_targets(rows: list[dict]) -> None:
 
 
 def print_consistency(rows: list[dict]) -> None:
-    """The EKF's NEES inside its 95 % bounds for >= 90 % of every run, worst seed per scenario."""
-    worst_share: dict[str, float] = {}
+    """The EKF's NEES inside its 95 % bounds for >= 90 % of every run: per scenario the worst
+    seed (which decides), the mean over seeds and how many runs fall short."""
+    shares: dict[str, list[float]] = {}
     for r in rows:
         if r["estimator"] == "ekf":
             share = float("-inf") if r["nees_in_bounds"] is None else r["nees_in_bounds"]
-            worst_share[r["scenario"]] = min(worst_share.get(r["scenario"], 1.0), share)
-    if not worst_share:
+            shares.setdefault(r["scenario"], []).append(share)
+    if not shares:
         print("  n/a   EKF NEES (add ekf to --estimators)")
         return
-    for scenario, share in worst_share.items():
-        status = "PASS" if share >= NEES_SHARE else "FAIL"
+    for scenario, values in shares.items():
+        status = "PASS" if min(values) >= NEES_SHARE else "FAIL"
+        short = sum(v < NEES_SHARE for v in values)
         print(
-            f"  {status}  {scenario} EKF NEES inside its 95 % bounds {100 * share:.0f} % of the "
-            f"time (target >= {100 * NEES_SHARE:.0f} %)"
+            f"  {status}  {scenario} EKF NEES inside its 95 % bounds: worst seed "
+            f"{100 * min(values):.0f} %, mean {100 * np.mean(values):.0f} %, {short} of "
+            f"{len(values)} runs below {100 * NEES_SHARE:.0f} %"
         )
 
 
@@ -184,7 +191,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--estimators", default=None)
     parser.add_argument("--out", type=Path, default=None, help="keep the sweep here")
+    parser.add_argument("--report", type=Path, default=None, help="check a finished sweep")
     args = parser.parse_args()
+    if args.report is not None:
+        doc = json.loads((args.report / "report.json").read_text())
+        print_table(doc["summary"])
+        print_targets(doc["runs"])
+        return
     with tempfile.TemporaryDirectory(prefix="dropout-bench-") as tmp:
         out = args.out or Path(tmp) / "sweep"
         plan = plan_sweep(

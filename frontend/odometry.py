@@ -19,12 +19,16 @@ from scipy import fft as sfft
 from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache, rotate_polar
 from frontend.rotation import (
+    PointParams,
+    PointTargets,
     RingCorrelator,
     RotationEstimate,
     RotationEstimator,
     RotationMethod,
     SignatureGrid,
+    point_targets,
     radial_taper,
+    refine_motion,
 )
 from frontend.translation import SubCell, TranslationCorrelator, TranslationEstimate
 from radarslam.types import PolarScan, PowerEncoding, RelativePose, Window
@@ -52,6 +56,7 @@ class OdometryParams:
     translation_binning: int = 1  # correlate translation on a map binned by this factor per side
     refine_rotation: bool = True  # correct the signature's angle on the aligned maps' rings
     subcell: SubCell = SubCell.PARABOLA  # translation peak refinement (radarslam.odometry picks)
+    points: PointParams = field(default_factory=PointParams)  # targets that refine the motion
 
     @property
     def n_pixels(self) -> int:
@@ -81,6 +86,7 @@ class _Frame:
     translation_map: np.ndarray = field(default_factory=lambda: np.zeros(0))  # kept for rings
     signature: np.ndarray = field(default_factory=lambda: np.zeros(0))
     empty: bool = True
+    points: PointTargets | None = None  # of the polar intensity, which a redraw keeps: found once
 
 
 @dataclass(frozen=True)
@@ -331,10 +337,50 @@ class RadarOdometry:
         valid = bool(
             not (prev.empty or cur.empty) and np.isfinite(quality) and quality >= self.p.min_psr
         )
+        motion = (trans.dx, trans.dy, yaw)
         cov = self._covariance(rot.psr, trans.psr)
-        rel = RelativePose(prev.t, cur.t, trans.dx, trans.dy, yaw, cov, quality, valid)
+        if self.p.refine_rotation and valid:
+            motion, cov = self._point_refined(prev, cur, motion, cov, rot.psr)
+        rel = RelativePose(prev.t, cur.t, *motion, cov, quality, valid)
         self._remember(PairDiagnostics(rel, rot, trans, self.translation.cell_size))
         return rel
+
+    def _point_refined(
+        self,
+        prev: _Frame,
+        cur: _Frame,
+        motion: tuple[float, float, float],
+        cov: np.ndarray,
+        rot_psr: float,
+    ) -> tuple[tuple[float, float, float], np.ndarray]:
+        """The motion refined on point targets where they pin the yaw finer than the correlations
+        of the maps do at their best (the fit's yaw sigma below the pair's core sigma,
+        without the inflation for weak peaks), else the correlations' motion.
+
+        Compact strong returns among few others pin it much finer (exp2's poles: yaw 4.8e-4 ->
+        0.8e-4 rad, dx 3 cm -> 2 mm iqr; the fit's sigma a third of the pair's). Among clutter
+        (a Navtech street: ~10 matches kept of ~120 points) the fit's sigma is 4x the pair's and
+        its yaw in fact 5x worse than the correlations' (1.6e-3 against 3.5e-4 rad rms). The
+        inflated sigma of a weak pair is no bar: the 49 fits that passed it in a 10-minute
+        Navtech drive (most on turns) were 2x worse in yaw than the correlations. A kept fit
+        brings its own covariance (`PointParams.model_error`): the correlations' one is 5x wider
+        than its error, and with it the EKF's NEES fell below its bounds on radar alone (a GNSS
+        outage: 77 % of the run in bounds, 97 % with the fit's).
+        """
+        dt = cur.t - prev.t
+        fit = refine_motion(self._points(prev), self._points(cur), motion, dt, self.p.points)
+        if fit is None or fit.covariance[2, 2] >= self._core_yaw_sigma(rot_psr) ** 2:
+            return motion, cov
+        return fit.motion, fit.covariance
+
+    def _points(self, frame: _Frame) -> PointTargets:
+        """The frame's point targets, found on first use (a frame is in two pairs)."""
+        if frame.points is None:
+            frame.points = point_targets(
+                frame.polar, frame.azimuths, frame.ray_times, frame.t, frame.range_resolution,
+                frame.range_offset, self.p.floor_db, self.p.points,
+            )  # fmt: skip
+        return frame.points
 
     def _refined_yaw(
         self, prev: _Frame, cur: _Frame, yaw: float, trans: TranslationEstimate
@@ -402,6 +448,10 @@ class RadarOdometry:
     REFERENCE_PAIRS = 50
     REFERENCE_QUANTILE = 80.0
 
+    def _core_yaw_sigma(self, rot_psr: float) -> float:
+        """The yaw sigma of a registration whose peaks are as strong as usual (see above)."""
+        return self.YAW_BINS * (np.pi / self.p.n_theta) / max(rot_psr, 1e-3)
+
     def _covariance(self, rot_psr: float, trans_psr: float) -> np.ndarray:
         """Diagonal (dx, dy, yaw) covariance of a registration from its two PSRs (see above)."""
         rot, trans = max(rot_psr, 1e-3), max(trans_psr, 1e-3)
@@ -416,5 +466,5 @@ class RadarOdometry:
         inflation = min(1.0 + drop, self.MAX_INFLATION)
         cell = self.p.cell_size * inflation / trans
         along, across = self.CORE_CELLS[self.p.subcell]
-        s_yaw = self.YAW_BINS * (np.pi / self.p.n_theta) * inflation / rot
+        s_yaw = self._core_yaw_sigma(rot) * inflation
         return np.diag([(along * cell) ** 2, (across * cell) ** 2, s_yaw**2])

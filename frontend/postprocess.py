@@ -3,6 +3,13 @@
 Rotation: a median filter of order 5; where |median - psi_k| >= 0.05 rad, psi_k is replaced by the
 mean of the filtered neighbours k-2, k-1, k+1, k+2; a quadratic predictor fitted on those four
 neighbours then replaces values that still disagree with it by more than the same threshold.
+Neither replaces a measured value that is a genuine rate change rather than an outlier: one that
+lies between its two neighbours (the onset or end of a turn, passing through the pair) or that
+agrees within the threshold with a neighbour (a turn plateau of two pairs or more). Both filters
+are blind to this: across a turn edge the median of five is a partial-turn pair and the predictor
+fitted across the step lands halfway, and both replaced accurate turn-edge rates (K2Pi orchard
+U-turns: +-0.07 rad moved a pair or two away from the turn, 90-degree street corners of two pairs
+cut by half). An isolated outlier has no such neighbour and is still replaced.
 Translation: dx outliers against a median filter of order 5 are replaced by the moving average of
 the filtered neighbours; dy follows the circle-arc model dy = dx tan(phi / 2) (eq. 7) unless the
 measured dy departs from it (slip), where the measured dy is filtered like dx.
@@ -57,13 +64,27 @@ def _quadratic_prediction(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rate_changes(values: np.ndarray, threshold: float) -> np.ndarray:
+    """Values that lie between their two neighbours, or within `threshold` of one of them."""
+    out = np.zeros(len(values), bool)
+    close = np.abs(np.diff(values)) < threshold
+    out[:-1] |= close
+    out[1:] |= close
+    before, here, after = values[:-2], values[1:-1], values[2:]
+    out[1:-1] |= (np.minimum(before, after) <= here) & (here <= np.maximum(before, after))
+    return out
+
+
 def filter_rotation(psi: np.ndarray, p: PostprocessParams) -> np.ndarray:
     if len(psi) < 3:
         return psi.copy()
+    thr = p.rotation_threshold
     median = median_filter(psi, size=p.order, mode="nearest")
-    phi = np.where(np.abs(median - psi) >= p.rotation_threshold, _neighbour_mean(median), psi)
+    outlier = (np.abs(median - psi) >= thr) & ~_rate_changes(psi, thr)
+    phi = np.where(outlier, _neighbour_mean(median), psi)
     predicted = _quadratic_prediction(phi)
-    return np.where(np.abs(predicted - phi) >= p.rotation_threshold, predicted, phi)
+    outlier = (np.abs(predicted - phi) >= thr) & ~_rate_changes(phi, thr)
+    return np.where(outlier, predicted, phi)
 
 
 def _filter_outliers(values: np.ndarray, threshold: float, order: int) -> np.ndarray:

@@ -17,10 +17,19 @@ the positions of the returns, and speckle (RCS fluctuating from scan to scan) re
 limits the signature to 0.6e-3..1.7e-3 rad (iqr per pair on the simulator's exp1-4). Resampled on
 rings about the previous sensor, the aligned maps differ by a shift in azimuth that the returns'
 positions themselves give.
+
+`point_targets` and `refine_motion` then refine the whole motion where the scene has compact
+strong returns (poles, trunks, posts): their centroids in the polar data, de-skewed with the
+pair's own velocity and matched across the pair, give the yaw to a few 1e-5 rad (exp2: 4.8e-4 ->
+0.9e-4 rad iqr per pair, dx 3 cm -> 2 mm). The maps cannot: each is de-skewed with the previous
+pair's velocity (a velocity change between scans turns one map against the other by about
+dv T / (2 pi r)), and their interpolated log intensities move with where a target falls between
+rays (the ring estimate of a 0.17 degree turn in place was 40 % short).
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -28,6 +37,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy import sparse
 from scipy.ndimage import map_coordinates
+from scipy.spatial import cKDTree
 
 from frontend.correlation import (
     find_peak,
@@ -256,3 +266,283 @@ def _bilinear_zero_padded(image: np.ndarray, rows: np.ndarray, cols: np.ndarray)
     bottom += fc * (flat[k + 1] - bottom)
     top += fr * (bottom - top)
     return top
+
+
+# --- Point targets --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PointParams:
+    """Compact strong returns (poles, trunks, posts), measured to a small fraction of a ray."""
+
+    min_level_db: float = 15.0  # dB above the floor at the peak
+    # A point target falls by `contrast_db` `reach` rays and bins from its peak, a wall seen
+    # broadside or along its length does not. `reach` is also the centroids' half-width: the
+    # main lobe of the beam and of the range kernel fit in.
+    contrast_db: float = 6.0
+    reach: int = 3
+    gate: float = 1.0  # m: a match lies this close once the correlation's motion is applied...
+    isolation: float = 3.0  # m: ... and no other previous point does
+    min_matches: int = 8
+    outlier_sigma: float = 4.0  # a match off by more (in its own sigma) is not a static point
+    # Errors the thermal noise does not explain: what is left of the centroid's sampling bias
+    # (0.01-0.05 mrad on the simulator's beam) and the range kernel's.
+    angle_floor: float = 3e-5  # rad
+    range_floor: float = 0.003  # m
+    # The refined motion errs by about this many times the sigma its matches' noise predicts
+    # (K2Pi simulator: 2.7x on the orchard, 3.3x on exp2; the de-skew's and centroids' biases
+    # are not in that noise): the covariance of a fit is scaled by these, per axis (dx, dy,
+    # dyaw). With 3.0 on each, the errors of 1570 kept fits on six 5-minute orchard runs were
+    # 1.3, 1.05 and 1.1 times the fit's sigmas (dx most: the de-skew's velocity error moves the
+    # points along the track).
+    model_error: tuple[float, float, float] = (3.9, 3.15, 3.3)
+
+
+@dataclass(frozen=True)
+class PointFit:
+    """A pair's motion from its matched point targets."""
+
+    motion: tuple[float, float, float]  # (dx, dy, dyaw)
+    covariance: np.ndarray  # (3, 3) of (dx, dy, dyaw): the matches' noise, scaled by model_error
+    n_matches: int  # matches kept as static points
+
+
+@dataclass(frozen=True)
+class PointTargets:
+    """Centroids of the point targets of one scan, with their thermal-noise variances."""
+
+    range: np.ndarray  # m
+    azimuth: np.ndarray  # rad, sensor frame, as seen at the return's own time
+    dt: np.ndarray  # s, the return's time minus the scan's reference time
+    range_var: np.ndarray  # m^2
+    azimuth_var: np.ndarray  # rad^2
+
+    def __len__(self) -> int:
+        return len(self.range)
+
+    def placed(self, velocity: np.ndarray) -> np.ndarray:
+        """(x, y) in the sensor frame at the reference time, the sensor moving at a constant
+        `velocity` (vx, vy, yaw rate in its own frame), that is along an arc."""
+        turn = velocity[2] * self.dt
+        shift = _arc(turn) @ velocity[:2]  # (n, 2): the sensor's position at each return's time
+        angle = self.azimuth + turn
+        return np.column_stack([self.range * np.cos(angle), self.range * np.sin(angle)]) + (
+            shift * self.dt[:, None]
+        )
+
+
+def _arc(turn: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) V(turn) = [[sin t / t, -(1 - cos t) / t], [(1 - cos t) / t, sin t / t]]: a
+    constant body velocity u for a time T moves the sensor by V(w T) u T (the SE(2) exponential)."""
+    along = np.sinc(turn / np.pi)
+    across = turn / 2 * np.sinc(turn / (2 * np.pi)) ** 2  # (1 - cos t) / t, finite at t = 0
+    return np.stack([np.stack([along, -across], -1), np.stack([across, along], -1)], -2)
+
+
+def _velocity(motion: np.ndarray, dt: float) -> np.ndarray:
+    """The constant body velocity (vx, vy, yaw rate) that moves the sensor by `motion` in `dt`
+    (the SE(2) logarithm): on a turn of 0.44 rad per scan, dx / dt and dy / dt would invent a
+    lateral velocity of a fifth of the speed."""
+    return np.append(np.linalg.solve(_arc(np.asarray(motion[2])), motion[:2]), motion[2]) / dt
+
+
+def _on_even_grid(samples: np.ndarray, offset: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """Rows of a band-limited sequence on the even grid, from samples taken `offset` (in grid
+    steps) off it: samples = u + offset u', u' the band-limited derivative of u, by iteration."""
+    lag = np.arange(samples.shape[1])[:, None] - np.arange(samples.shape[1])[None, :]
+    derivative = np.where(lag != 0, (-1.0) ** lag / np.where(lag != 0, lag, 1), 0.0)
+    even = samples
+    for _ in range(rounds):
+        even = samples - offset * (even @ derivative.T)
+    return even
+
+
+def point_targets(
+    level: np.ndarray,
+    azimuths: np.ndarray,
+    ray_times: np.ndarray,
+    t_ref: float,
+    range_step: float,
+    range_offset: float,
+    floor_db: float,
+    p: PointParams | None = None,
+) -> PointTargets:
+    """Point targets of a polar intensity (dB above a floor `floor_db` over the median noise).
+
+    Both positions are centroids of linear power, which are exact for a band-limited return
+    on a uniform grid (the two-way beam and the windowed range kernel nearly are); a parabola
+    through three dB samples, the usual refinement, is biased by up to 0.1 mrad depending on
+    where the target falls between rays, and uses less of the return.
+    The rays are not evenly spaced (encoder irregularity): the amplitude (the one-way beam,
+    band-limited well below the ray rate, unlike the power) is first moved onto an even grid.
+    Returns spanning the start and end of the revolution (seen a revolution apart) are skipped.
+    """
+    p = p or PointParams()
+    k = p.reach
+    ray, col = _compact_peaks(level, p)
+    # Power in units of the floor above it; the mean thermal noise is `noise` in those units
+    # (the median of exponential noise is ln 2 of its mean).
+    noise = 1.0 / (np.log(2.0) * 10.0 ** (floor_db / 10.0))
+    offsets = np.arange(-k, k + 1)
+
+    def linear(rays: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        return np.power(10.0, level[rays, cols] / 10.0) - 1.0
+
+    def centroid(power: np.ndarray, n_summed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Offset (in samples) and its variance. A bin of signal S and noise of mean n varies by
+        n (2 S + n) = n (2 L + 2 - n), L its linear level; a sum P of m bins by n (2 P + m (2 - n)).
+        """
+        total = power.sum(axis=1)
+        c = (power * offsets).sum(axis=1) / total
+        var = noise * (2.0 * np.maximum(power, 0.0) + n_summed * (2.0 - noise))
+        return c, ((offsets - c[:, None]) ** 2 * var).sum(axis=1) / total**2
+
+    # Range: bins around the peak, summed over the peak ray and its neighbours.
+    near_rays = ray[:, None, None] + np.arange(-1, 2)[None, :, None]
+    c_range, v_range = centroid(
+        linear(near_rays, col[:, None, None] + offsets[None, None, :]).sum(axis=1), 3
+    )
+    # Azimuth: rays around the peak (two more for the interpolation), summed over three bins.
+    rays = ray[:, None] + np.arange(-k - 2, k + 3)[None, :]
+    amplitude = np.sqrt(
+        np.maximum(linear(rays[:, :, None], col[:, None, None] + np.arange(-1, 2)), 0.0).sum(2)
+    )
+    position = np.angle(np.exp(1j * (azimuths[rays] - azimuths[ray][:, None])))
+    step = float(np.mean(np.angle(np.exp(1j * np.diff(azimuths)))))
+    even = _on_even_grid(amplitude, position / step - np.arange(-k - 2, k + 3))[:, 2:-2]
+    c_ray, v_ray = centroid(np.maximum(even, 0.0) ** 2, 3)
+    # The return's time, between the peak ray's and the next ray's on its side.
+    side = np.where(c_ray >= 0, 1, -1)
+    fraction = np.abs(c_ray * step / position[np.arange(len(ray)), k + 2 + side])
+    t = ray_times[ray] + fraction * (ray_times[ray + side] - ray_times[ray])
+    return PointTargets(
+        range_offset + (col + c_range) * range_step,
+        azimuths[ray] + c_ray * step,
+        t - t_ref,
+        v_range * range_step**2,
+        v_ray * step**2,
+    )
+
+
+def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.ndarray]:
+    """(ray, bin) of the local maxima over +-2 rays and bins that stand above `min_level_db` and
+    fall by `contrast_db` `reach` rays and bins away, with room for the centroids."""
+    k, margin = p.reach, p.reach + 2
+    strong = level >= p.min_level_db
+    strong[:margin], strong[-margin:], strong[:, :k], strong[:, -k:] = False, False, False, False
+    ray, col = np.nonzero(strong)
+    # Few cells are strong (~700 of 126k on a Navtech scan): testing only those against their
+    # 24 neighbours is 10x cheaper than a maximum filter over the scan.
+    for d_ray, d_col in itertools.product(range(-2, 3), repeat=2):
+        keep = level[ray, col] >= level[ray + d_ray, col + d_col]
+        ray, col = ray[keep], col[keep]
+    low = level[ray, col] - p.contrast_db
+    compact = np.ones(len(ray), dtype=bool)
+    for d in (-k, k):
+        compact &= (level[ray + d, col] <= low) & (level[ray, col + d] <= low)
+    return ray[compact], col[compact]
+
+
+def refine_motion(
+    previous: PointTargets,
+    current: PointTargets,
+    motion: tuple[float, float, float],
+    dt: float,
+    p: PointParams | None = None,
+) -> PointFit | None:
+    """The pair's (dx, dy, dyaw) refined from matched point targets, with its covariance, or
+    None with too few.
+
+    Both scans are de-skewed with the pair's own velocity (the constant one that gives
+    `motion` in `dt`), updated once from the refined motion: de-skewing each scan with an older
+    estimate (as the maps are) moves its points by the velocity error times their ray time,
+    which turns them when the velocity changes between scans. Matches are the mutual nearest
+    neighbours after `motion`, isolated from other points; the weighted least squares then drops
+    those its noise does not explain.
+    """
+    p = p or PointParams()
+    if min(len(previous), len(current)) < p.min_matches:
+        return None
+    m = np.asarray(motion, dtype=float)
+    v = _velocity(m, dt)
+    i, j = _matches(previous.placed(v), _to_previous(current.placed(v), m), p)
+    if len(i) < p.min_matches:
+        return None
+    range_var = previous.range_var[i] + current.range_var[j] + p.range_floor**2
+    angle_var = previous.azimuth_var[i] + current.azimuth_var[j] + p.angle_floor**2
+    keep = np.ones(len(i), dtype=bool)
+    for _ in range(2):
+        v = _velocity(m, dt)
+        a, b = previous.placed(v)[i], _to_previous(current.placed(v)[j], m)
+        found = _robust_step(a, b, range_var, angle_var, keep, p)
+        if found is None:
+            return None
+        step, keep, step_cov = found
+        m = _compose(m, step)
+    motion = (float(m[0]), float(m[1]), float(m[2]))
+    scale = np.diag(p.model_error)
+    return PointFit(motion, scale @ step_cov @ scale, int(keep.sum()))
+
+
+def _to_previous(xy: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    c, s = np.cos(motion[2]), np.sin(motion[2])
+    return xy @ np.array([[c, s], [-s, c]]) + motion[:2]
+
+
+def _compose(motion: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """`step` (a small motion in the previous frame) applied after `motion`."""
+    c, s = np.cos(step[2]), np.sin(step[2])
+    x, y = motion[0], motion[1]
+    return np.array([c * x - s * y + step[0], s * x + c * y + step[1], motion[2] + step[2]])
+
+
+def _matches(
+    previous: np.ndarray, current: np.ndarray, p: PointParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(previous, current) indices of mutual nearest neighbours closer than the gate, with no
+    other previous point within `isolation` of the current one."""
+    if len(previous) < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    distance, index = cKDTree(previous).query(current, k=2)
+    back = cKDTree(current).query(previous[index[:, 0]])[1]
+    ok = (back == np.arange(len(current))) & (distance[:, 0] < p.gate)
+    ok &= distance[:, 1] > p.isolation
+    return index[ok, 0], np.flatnonzero(ok)
+
+
+def _robust_step(
+    a: np.ndarray,
+    b: np.ndarray,
+    range_var: np.ndarray,
+    angle_var: np.ndarray,
+    keep: np.ndarray,
+    p: PointParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Small (dx, dy, dyaw) with a ~ b + d + dyaw J b over the kept matches, the matches kept
+    and the step's covariance from their noise: the first rounds drop residuals far above the
+    median (the starting motion may be centimetres off), the last ones those beyond
+    `outlier_sigma`."""
+    radial = a / np.linalg.norm(a, axis=1)[:, None]
+    tangential = np.column_stack([-radial[:, 1], radial[:, 0]])
+    sigma = (np.sqrt(range_var), np.linalg.norm(a, axis=1) * np.sqrt(angle_var))
+    turn = np.column_stack([-b[:, 1], b[:, 0]])
+    rows = [
+        np.column_stack([e, (turn * e).sum(axis=1)]) / s[:, None]
+        for e, s in zip((radial, tangential), sigma, strict=True)
+    ]
+    rhs = [((a - b) * e).sum(axis=1) / s for e, s in zip((radial, tangential), sigma, strict=True)]
+    design, target = np.concatenate(rows), np.concatenate(rhs)
+
+    def solve(kept: np.ndarray) -> np.ndarray:
+        use = np.concatenate([kept, kept])
+        return np.linalg.lstsq(design[use], target[use], rcond=None)[0]
+
+    for round_ in range(4):
+        residual = (target - design @ solve(keep)).reshape(2, -1)
+        whitened = np.hypot(*residual)
+        loose = 4.0 * 1.4826 * float(np.median(whitened[keep]))
+        keep = whitened < (max(p.outlier_sigma, loose) if round_ < 2 else p.outlier_sigma)
+        if keep.sum() < p.min_matches:
+            return None
+    used = design[np.concatenate([keep, keep])]
+    return solve(keep), keep, np.linalg.inv(used.T @ used)

@@ -80,7 +80,8 @@ def test_odometry_keeps_the_registration_behind_each_pair():
         found = odo.diagnostics(rel)
         assert found is not None and found.pair.t1 == rel.t1
         assert min(found.rotation.psr, found.translation.psr) == pytest.approx(rel.quality)
-        assert found.translation.dx == rel.dx
+        # The pair starts from the correlation's shift; point targets refine it within a cell.
+        assert abs(found.translation.dx - rel.dx) < odo.p.cell_size
         # A copy flagged invalid afterwards (as the SLAM does across a radar gap) still matches.
         assert odo.diagnostics(replace(rel, valid=False, quality=-1.0)) is found
     assert odo.diagnostics(replace(rel, dx=rel.dx + 1.0)) is None

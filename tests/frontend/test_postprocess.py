@@ -66,3 +66,64 @@ def test_online_equals_offline_with_the_declared_lag():
     rows += stream.flush()
     np.testing.assert_allclose(np.array(rows), offline, atol=1e-12)
     assert set(lags) == {stream.lag}
+
+
+def uturn(onset: float = 0.3, end: float = 0.75, rate: float = 0.4444, n: int = 30, seed: int = 0):
+    """Per-pair yaw of a straight, a U-turn at `rate` per pair starting `onset` of a pair before
+    the first full pair and ending `end` of a pair after the last one, and a straight again."""
+    truth = np.zeros(n)
+    truth[10] = onset * rate
+    truth[11:17] = rate
+    truth[17] = end * rate
+    noisy = truth + np.random.default_rng(seed).normal(0, 1e-3, n)
+    return truth, noisy
+
+
+def test_turn_edges_are_not_smeared_into_the_straights():
+    # Each filter alone replaced an edge: the predictor fitted across the step lands halfway
+    # (+-0.07 rad a pair before and after the turn), the median of five picks a partial pair.
+    truth, noisy = uturn()
+    out = filter_rotation(noisy, PostprocessParams())
+    np.testing.assert_allclose(out, noisy, atol=1e-12)
+    assert np.max(np.abs(np.cumsum(out - truth))) < 0.01
+
+
+def test_uturn_with_invalid_edge_pairs_keeps_its_rotation():
+    truth, noisy = uturn(onset=0.5, end=0.5)
+    valid = np.ones(len(truth), bool)
+    valid[[10, 17]] = False
+    noisy[[10, 17]] = [0.9, -0.3]  # what a failed registration may return
+    dx = np.full(len(truth), 1.5)
+    _, _, out = postprocess(dx, dx * np.tan(noisy / 2), noisy, valid)
+    assert np.sum(out) == pytest.approx(np.sum(truth), abs=0.01)
+    assert np.max(np.abs(np.cumsum(out - truth))) < 0.01
+
+
+def test_short_turn_of_two_pairs_is_kept():
+    # A 90-degree street corner at speed: two full pairs and partial ones on either side; the
+    # median of five made it half a turn.
+    truth = np.zeros(20)
+    truth[8:12] = [0.2, 0.6, 0.6, 0.17]
+    noisy = truth + np.random.default_rng(2).normal(0, 1e-3, len(truth))
+    out = filter_rotation(noisy, PostprocessParams())
+    assert np.sum(out) == pytest.approx(np.sum(truth), abs=0.01)
+
+
+def test_outlier_inside_a_turn_is_still_replaced():
+    truth, noisy = uturn()
+    noisy[13] += 0.15
+    out = filter_rotation(noisy, PostprocessParams())
+    assert out[13] == pytest.approx(truth[13], abs=5e-3)
+    np.testing.assert_allclose(np.delete(out, 13), np.delete(noisy, 13), atol=1e-12)
+
+
+def test_online_keeps_turn_edges_like_offline():
+    truth, noisy = uturn(onset=0.5, end=0.5)
+    valid = np.ones(len(truth), bool)
+    valid[[10, 17]] = False
+    dx = np.full(len(truth), 1.5)
+    offline = np.column_stack(postprocess(dx, dx * np.tan(noisy / 2), noisy, valid))
+    stream = OnlinePostprocessor()
+    rows = [r for k in range(len(dx)) for r in stream.push(dx[k], 0.0, noisy[k], bool(valid[k]))]
+    rows += stream.flush()
+    np.testing.assert_allclose(np.array(rows)[:, 2], offline[:, 2], atol=1e-12)
