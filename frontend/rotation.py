@@ -21,7 +21,7 @@ positions themselves give.
 `point_targets` and `refine_motion` then refine the whole motion where the scene has compact
 strong returns (poles, trunks, posts): their centroids in the polar data, de-skewed with the
 pair's own velocity and matched across the pair, give the yaw to a few 1e-5 rad (exp2: 4.8e-4 ->
-0.9e-4 rad iqr per pair, dx 3 cm -> 2 mm). The maps cannot: each is de-skewed with the previous
+0.8e-4 rad iqr per pair, dx 3 cm -> 2 mm). The maps cannot: each is de-skewed with the previous
 pair's velocity (a velocity change between scans turns one map against the other by about
 dv T / (2 pi r)), and their interpolated log intensities move with where a target falls between
 rays (the ring estimate of a 0.17 degree turn in place was 40 % short).
