@@ -112,7 +112,8 @@ def detect_latency(
             if str(old).lower() == OK_STATE and str(new).lower() != OK_STATE:
                 return max(0.0, float(t) - onset)
         state[str(sensor)] = str(new).lower()
-    return None
+    # no transition after the onset: flagged through it, or never
+    return 0.0 if any(s != OK_STATE for s in state.values()) else None
 
 
 def mode_times(t: np.ndarray, modes: Sequence[str]) -> dict[str, float]:

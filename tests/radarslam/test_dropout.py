@@ -234,6 +234,8 @@ def test_metrics_of_one_run():
     # flagged at the onset by an earlier fault (no transition of its own): detected at once
     early = [{"kind": "gnss_outage", "start": 1.5, "end": 8.0}]
     assert detect_latency(events, early) == 0.0
+    # flagged before the onset and never again: detected at once, not missed
+    assert detect_latency(events[:1], [{"kind": "gnss_outage", "start": 3.0, "end": 8.0}]) == 0.0
     assert mode_times(t, [""] * len(t)) == {}
 
 
