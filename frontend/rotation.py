@@ -434,6 +434,8 @@ def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.nd
     # Few cells are strong (~700 of 126k on a Navtech scan): testing only those against their
     # 24 neighbours is 10x cheaper than a maximum filter over the scan.
     for d_ray, d_col in itertools.product(range(-2, 3), repeat=2):
+        if d_ray == d_col == 0:
+            continue
         keep = level[ray, col] >= level[ray + d_ray, col + d_col]
         ray, col = ray[keep], col[keep]
     low = level[ray, col] - p.contrast_db

@@ -102,18 +102,15 @@ def detect_latency(
     onset, sensors = onset_and_sensors(faults)
     if onset is None:
         return None
-    state: dict[str, str] = {}  # per sensor, the state it entered last
-    for t, sensor, old, new, _reason in sorted(events, key=lambda e: float(e[0])):
-        if str(sensor) not in sensors:
-            continue
-        if float(t) >= onset - TIME_EPS:
-            if any(s != OK_STATE for s in state.values()):
-                return 0.0  # already flagged at the onset (an earlier fault of its own)
-            if str(old).lower() == OK_STATE and str(new).lower() != OK_STATE:
-                return max(0.0, float(t) - onset)
-        state[str(sensor)] = str(new).lower()
-    # no transition after the onset: flagged through it, or never
-    return 0.0 if any(s != OK_STATE for s in state.values()) else None
+    ordered = sorted((e for e in events if str(e[1]) in sensors), key=lambda e: float(e[0]))
+    at_onset = {str(e[1]): str(e[3]).lower() for e in ordered if float(e[0]) < onset - TIME_EPS}
+    if any(state != OK_STATE for state in at_onset.values()):
+        return 0.0  # already flagged at the onset (an earlier fault of its own)
+    for t, _sensor, old, new, _reason in ordered:
+        out_of_ok = str(old).lower() == OK_STATE and str(new).lower() != OK_STATE
+        if out_of_ok and float(t) >= onset - TIME_EPS:
+            return max(0.0, float(t) - onset)
+    return None
 
 
 def mode_times(t: np.ndarray, modes: Sequence[str]) -> dict[str, float]:
