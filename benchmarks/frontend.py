@@ -2,6 +2,9 @@
 
 Times map + rotation + translation for each method (without de-skew, and `radon` with it), and
 prints the speed ratio of `radon` over `radon-explicit` in the same run with their angle difference.
+The mean is over the pairs after the first: the first has no motion prediction to de-skew with, so
+it tries a few speeds (printed apart). The urban drive turns and accelerates, so the mean includes
+the pairs de-skewed twice because the prediction was off.
 
     python benchmarks/frontend.py [--pairs N] [--cpu]
 """
@@ -41,21 +44,29 @@ def scans(params, n: int):
 
 def time_pairs(
     data, method: RotationMethod, deskew: bool = False, clock=time.perf_counter
-) -> tuple[float, list[float], int]:
-    """Seconds per pair on `clock`, the yaws, and the map size."""
+) -> tuple[np.ndarray, list[float], int]:
+    """Seconds of each pair on `clock`, the yaws, and the map size."""
     odo = RadarOdometry(params_for(data[0], method, deskew))
     odo.process(data[0])
-    yaws, start = [], clock()
+    yaws, seconds = [], []
     for scan in data[1:]:
+        start = clock()
         rel = odo.process(scan)
+        seconds.append(clock() - start)
         assert rel is not None
         yaws.append(rel.dyaw)
-    return (clock() - start) / (len(data) - 1), yaws, odo.p.n_pixels
+    return np.array(seconds), yaws, odo.p.n_pixels
+
+
+def rate(seconds: np.ndarray) -> str:
+    """The mean over the pairs after the first, in ms and Hz, and the first pair's time."""
+    mean = float(np.mean(seconds[1:])) if len(seconds) > 1 else float(seconds[0])
+    return f"{1000 * mean:7.1f} ms/pair {1 / mean:6.1f} Hz   first pair {1000 * seconds[0]:5.0f} ms"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=10)
+    parser.add_argument("--pairs", type=int, default=30)
     parser.add_argument("--explicit-pairs", type=int, default=2, help="radon-explicit is slow")
     parser.add_argument(
         "--cpu", action="store_true", help="process CPU time instead of wall time (busy machine)"
@@ -74,11 +85,12 @@ def main() -> None:
         )
         diff = np.max(np.abs(np.array(fast_yaw[: len(slow_yaw)]) - np.array(slow_yaw)))
         print(f"{params.name}: polar {shape[0]}x{shape[1]}, Cartesian {n_px}x{n_px}")
-        print(f"  radon           {1000 * fast:7.1f} ms/pair  {1 / fast:6.1f} Hz")
-        print(f"  radon + de-skew {1000 * deskewed:7.1f} ms/pair  {1 / deskewed:6.1f} Hz (default)")
-        print(f"  fourier-mellin  {1000 * fm:7.1f} ms/pair  {1 / fm:6.1f} Hz")
-        print(f"  radon-explicit  {1000 * slow:7.1f} ms/pair  {1 / slow:6.1f} Hz")
-        ratio = f"radon is {slow / fast:.0f}x faster than radon-explicit"
+        print(f"  radon           {rate(fast)}")
+        print(f"  radon + de-skew {rate(deskewed)} (default)")
+        print(f"  fourier-mellin  {rate(fm)}")
+        print(f"  radon-explicit  {rate(slow)}")
+        speedup = np.mean(slow) / np.mean(fast[: len(slow)])
+        ratio = f"radon is {speedup:.0f}x faster than radon-explicit"
         print(f"  {ratio}; angle difference {diff:.2e} rad")
 
 

@@ -11,7 +11,7 @@ correlation, empty or featureless scan) is flagged invalid rather than given zer
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 from scipy import fft as sfft
@@ -70,6 +70,14 @@ class OdometryParams:
     def rotation_binning(self) -> int:
         """Pixels averaged per side for the rotation map: about 512 pixels across is enough."""
         return max(1, round(np.ceil(2 * self.max_range / self.cell_size) / ROTATION_MAP_PIXELS))
+
+
+class Tail(NamedTuple):
+    """How a registration's sigmas grow as its peaks fall below the usual (RadarOdometry.TAIL)."""
+
+    scale: float
+    power: float
+    cap: float
 
 
 @dataclass
@@ -430,21 +438,25 @@ class RadarOdometry:
     # alone cannot tell (a Navtech turn's PSRs are above a K2Pi straight's). rho = the lower of
     # the two PSRs over its usual level (the REFERENCE_QUANTILE % point of the last
     # REFERENCE_PAIRS valid registrations'), and every sigma is multiplied by
-    # min(1 + (DROP_SCALE (1 - rho))^DROP_POWER, MAX_INFLATION): x1.1 at rho 0.9, x2.7 at 0.8,
-    # x10 from 0.7 down (K2Pi fit: 5.7, 4.0, 10.9). The normalised errors then have rms
-    # 0.85-1.1 per component and run, and in every band of the inflation, 0.3-2.4 % beyond 3
-    # sigma (the former model: rms 2.4-2.8 dx, 1.6-2.0 dy, 0.4 yaw, 5-7 % beyond 3 sigma). The
-    # Navtech's tail is smaller (cap ~4: a quarter of the motion per scan), so its turning
-    # pairs come out about twice too wide.
-    # A pair flagged invalid (31 in the five runs, at a turn's first or last scan) errs by 18-31x
+    # min(1 + (scale (1 - rho))^power, cap), fitted per sub-cell method by the same likelihood.
+    # K2Pi (7.0, 4.2, 14): x1.1 at rho 0.9, x3.4 at 0.8, x14 from 0.7 down, fitted on the pairs
+    # the point targets do not refine (602 of 3514 valid pairs in ten clean 300 s orchard runs and
+    # two with rain), which are the turns and the sparse scans: their normalised errors then have
+    # rms 0.95-1.07 per component and 1.0-1.8 % beyond 3 sigma, in every band of rho within
+    # 0.7-1.3 (the former (5.7, 4.0, 10.9), fitted before the refinement took the easy pairs,
+    # left rms 1.3-1.4 overall and 1.7-2.7 at rho 0.75-0.85, and the EKF's NEES below its bounds
+    # for 10-13 % of some runs). Navtech (5.7, 4.0, 10): its tail is smaller (cap ~4, a quarter
+    # of the motion per scan), so its turning pairs come out about twice too wide.
+    # A pair flagged invalid (31 in five runs, at a turn's first or last scan) errs by 18-31x
     # its core (0.56 m, 0.44 m, 57 mrad rms), but is only used filled in from its neighbours by
-    # the post-processing, with 10x its variance (radarslam.slam): at the same cap the filled
+    # the post-processing, with 10x its variance (radarslam.slam): at a cap of 10 the filled
     # pairs' yaw sigma is right (53 mrad for 45 mrad rms; position 8x wide). A cap of 30 for
     # invalid pairs left the links of a radar-only graph so loose that a 10-minute orchard run
     # ended at 11.8 m ATE (0.55 m at 10).
-    DROP_SCALE = 5.7
-    DROP_POWER = 4.0
-    MAX_INFLATION = 10.0
+    TAIL: ClassVar[dict[SubCell, Tail]] = {
+        SubCell.PARABOLA: Tail(scale=7.0, power=4.2, cap=14.0),
+        SubCell.BAND_LIMITED: Tail(scale=5.7, power=4.0, cap=10.0),
+    }
     REFERENCE_PAIRS = 50
     REFERENCE_QUANTILE = 80.0
 
@@ -462,8 +474,8 @@ class RadarOdometry:
         if min(rot_psr, trans_psr) >= self.p.min_psr:  # False for NaN too
             usual.append((rot_psr, trans_psr))
             del usual[: -self.REFERENCE_PAIRS]
-        drop = (self.DROP_SCALE * (1.0 - rho)) ** self.DROP_POWER
-        inflation = min(1.0 + drop, self.MAX_INFLATION)
+        tail = self.TAIL[self.p.subcell]
+        inflation = min(1.0 + (tail.scale * (1.0 - rho)) ** tail.power, tail.cap)
         cell = self.p.cell_size * inflation / trans
         along, across = self.CORE_CELLS[self.p.subcell]
         s_yaw = self._core_yaw_sigma(rot) * inflation

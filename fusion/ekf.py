@@ -514,6 +514,7 @@ class _OdometerTravel:
 class _Clone:
     t: float  # nominal time (the relative pose's t0)
     offset: np.ndarray  # own motion from t to the filter time at which the pose was cloned
+    taken: float  # that filter time
 
 
 class FallbackEkf(ExtendedKalmanFilter):
@@ -530,6 +531,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.t: float | None = None
         self._odometer_t: float | None = None
         self._gyro_t: float | None = None  # the latest gyro sample's time
+        # per motion sensor: (time heard, white-noise variance per second of what it drives)
+        self._white: dict[Sensor, tuple[float, float]] = {}
         self._yaw_run: list[float] = []  # the latest gated-out radar yaw innovations (rad)
         self.bias_steps = 0
         self.turn_rate_steps = 0  # heading runs on radar alone (see _check_heading_run)
@@ -696,6 +699,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         h = _selector(self.dim_x, (IW, IB))
         z = np.array([sample.yaw_rate])
         r = np.array([[sample.sigma**2]])
+        if self._gyro_t is not None and sample.t > self._gyro_t:
+            self._white[Sensor.GYRO] = (sample.t, sample.sigma**2 * (sample.t - self._gyro_t))
         self._gyro_t = sample.t
         return self._gated_update(Sensor.GYRO, sample.t, z, h @ self.x, h, r)
 
@@ -714,6 +719,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         `_check_slip`), spread so that the information per second is the same at any rate."""
         interval = ODOMETER_INTERVAL if self._odometer_t is None else sample.t - self._odometer_t
         self._odometer_t = sample.t
+        self._white[Sensor.ODOMETER] = (sample.t, sample.sigma**2 * max(interval, 0.0))
         correlated = self._odometer_scale_var * sample.speed**2 * self.params.odometer_error_time
         return sample.sigma**2 + correlated / max(interval, MIN_ODOMETER_INTERVAL)
 
@@ -817,7 +823,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.x = j @ self.x
         self.P = j @ self.P @ j.T
         self._set_dim(N_AUGMENTED)
-        self._clone = _Clone(t, offset)
+        assert self.t is not None
+        self._clone = _Clone(t, offset, self.t)
         return True
 
     def update_relative(self, rel: RelativePose, reclone: bool = True) -> bool:
@@ -941,11 +948,38 @@ class FallbackEkf(ExtendedKalmanFilter):
             self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
             return False
         z, r = _shift_relative(rel, self._clone.offset, motion)
+        r = r + self._own_motion_noise(rel)
         self._check_slip(rel)
         self._check_heading_run(z, relative_pose_h(self.x), relative_pose_jacobian(self.x), r, rel)
         h = relative_pose_jacobian(self.x)  # after a heading run moved the state
         hx = relative_pose_h(self.x)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
+
+    def _own_motion_noise(self, rel: RelativePose) -> np.ndarray:
+        """Covariance of the white noise in the filter's own motion over the part of the pair's
+        interval before the pose was cloned.
+
+        Moved to the cloning time and the filter time, the pair is compared with the filter's own
+        motion over its interval; the part of that motion before the cloning time is common to
+        the clone and the current pose, so P does not hold its errors and the update would take
+        them for errors since the cloning. Only the gyro's and the odometer's white noise is
+        counted: an error they keep over time (a bias, a scale) is the same in both intervals.
+        The pairs come two scans late (the post-processing's lag), so the whole interval is
+        before the cloning; on turns the gyro's noise is as large as a refined pair's yaw sigma
+        (0.2 mrad a second). Without it, 10 of 110 orchard runs had the NEES in bounds for
+        86-90 % of the time.
+        """
+        assert self._clone is not None
+        uncovered = min(self._clone.taken, rel.t1) - rel.t0
+        span = max(uncovered, 0.0)
+        yaw = self._white_noise(Sensor.GYRO, rel.t1)
+        travel = self._white_noise(Sensor.ODOMETER, rel.t1)
+        return np.diag([travel, travel, yaw]) * span
+
+    def _white_noise(self, sensor: Sensor, t: float) -> float:
+        """The sensor's white-noise variance per second, 0 once it has been silent for a while."""
+        heard, density = self._white.get(sensor, (-np.inf, 0.0))
+        return density if t - heard <= self.params.gyro_silence else 0.0
 
     def _check_heading_run(
         self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray, rel: RelativePose

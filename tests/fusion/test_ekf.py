@@ -814,3 +814,31 @@ def test_a_bias_step_with_a_slipping_wheel_keeps_the_heading_honest():
     assert ekf.bias_steps >= 1
     assert abs(ekf.pose().yaw) < 3e-3  # the radar measured the turn: it is taken back
     assert ekf.bias == pytest.approx(0.01, abs=0.002)
+
+
+def test_a_late_pair_counts_the_motion_sensors_white_noise_over_its_interval():
+    """A pair moved to a later cloning time is in effect compared with the filter's own motion
+    over its interval, whose white noise P no longer holds: that noise joins the pair's
+    covariance. A pair cloned on time adds nothing (P holds it), nor does a silent gyro."""
+    drive = Drive(0.3)
+
+    def driven(duration: float) -> FallbackEkf:
+        ekf = FallbackEkf(EkfParams(max_lag=3.0))  # the pipeline's filter takes late pairs
+        ekf.reset(0.0, np.array([0.0, 0.0, 0.0, SPEED, 0.3, GYRO_BIAS]), np.diag([1e-4] * 6))
+        for _, _, event in sensor_events(drive, 0, duration, gnss=False):
+            feed(ekf, event)
+        return ekf
+
+    d = between(drive.pose(1.0), drive.pose(1.5))
+    pair = RelativePose(1.0, 1.5, d[0], d[1], d[2], np.diag([1e-4, 1e-4, 1e-8]), 1.0)
+    late = driven(2.0)
+    assert late.clone(1.0)  # at filter time 2.0: the whole interval lies before the cloning
+    expected = np.diag([ODOMETER_SIGMA**2 * ODOMETER_DT] * 2 + [GYRO_SIGMA**2 * GYRO_DT]) * 0.5
+    np.testing.assert_allclose(late._own_motion_noise(pair), expected, rtol=1e-9)
+    on_time = driven(1.0)
+    assert on_time.clone(1.0)
+    np.testing.assert_allclose(on_time._own_motion_noise(pair), 0.0)
+    late.predict_to(2.0 + 2 * late.params.gyro_silence)  # gyro and odometer silent since 2.0
+    assert late.clone(2.5)
+    after = RelativePose(2.5, 3.0, d[0], d[1], d[2], pair.covariance, 1.0)
+    np.testing.assert_allclose(late._own_motion_noise(after), 0.0)
