@@ -11,7 +11,7 @@ correlation, empty or featureless scan) is flagged invalid rather than given zer
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import ClassVar, NamedTuple
+from typing import ClassVar
 
 import numpy as np
 from scipy import fft as sfft
@@ -70,14 +70,6 @@ class OdometryParams:
     def rotation_binning(self) -> int:
         """Pixels averaged per side for the rotation map: about 512 pixels across is enough."""
         return max(1, round(np.ceil(2 * self.max_range / self.cell_size) / ROTATION_MAP_PIXELS))
-
-
-class Tail(NamedTuple):
-    """How a registration's sigmas grow as its peaks fall below the usual (RadarOdometry.TAIL)."""
-
-    scale: float
-    power: float
-    cap: float
 
 
 @dataclass
@@ -187,7 +179,6 @@ class RadarOdometry:
         self.previous: _Frame | None = None
         self.velocity = STILL
         self._registrations: list[PairDiagnostics] = []  # of the latest scan (retries included)
-        self._groups: tuple[tuple, np.ndarray] = ((), np.zeros(0, np.int32))
         self._usual_psr: list[tuple[float, float]] = []  # (rotation, translation), valid pairs
 
     def _map(self, frame: _Frame, rotation: float = 0.0) -> np.ndarray:
@@ -237,11 +228,11 @@ class RadarOdometry:
         return min(n_bins, int(np.ceil((reach - range_offset) / dr)) + 2)
 
     def _u8_intensity(self, scan: PolarScan) -> tuple[np.ndarray, float, float]:
-        """The same for 8-bit log scans (the hot path), from the codes above the floor only.
+        """The same for 8-bit log scans (the hot path), in integer arithmetic on the codes.
 
         A code c is a dB value lo + a c, so its intensity is a (c - c0) above the floor code c0
-        and 0 below; a group's mean is a (sum of those c - c0 count) / group size. Most bins are
-        noise below the floor, so only the few above are touched.
+        and 0 below. With k = floor(c0), the codes above c0 are those above k, so a group's sum
+        is (sum of max(c - k, 0)) - (c0 - k) (count of c > k): byte operations, no float pass.
         """
         assert scan.power is not None
         dr, f = scan.range_resolution, self._pooling(scan.range_resolution)
@@ -251,22 +242,18 @@ class RadarOdometry:
         a = (hi - lo) / 255.0
         c0 = median_code + self.p.floor_db / a
         n = self._bins_in_map(scan.n_bins, dr, scan.range_offset) // f
-        codes = np.ascontiguousarray(scan.power[:, : n * f])
-        above = codes >= np.uint8(min(255, np.floor(c0) + 1))  # > c0, compared as bytes
-        above[:, : self._near_bins(dr, scan.range_offset)] = False
-        index = np.flatnonzero(above)
-        group = self._range_groups(codes.shape, f)[index]
-        sums = np.bincount(group, codes.ravel()[index] - c0, codes.shape[0] * n)
-        level = (sums * (a / f)).astype(np.float32).reshape(codes.shape[0], n)
-        return level, dr * f, scan.range_offset + dr * (f - 1) / 2
-
-    def _range_groups(self, shape: tuple[int, int], factor: int) -> np.ndarray:
-        """The pooled bin of every flat polar index (integer division is slow: cached)."""
-        key = (shape, factor)
-        if self._groups[0] != key:
-            rows, cols = np.divmod(np.arange(shape[0] * shape[1], dtype=np.int32), shape[1])
-            self._groups = (key, rows * (shape[1] // factor) + cols // factor)
-        return self._groups[1]
+        k = min(255, int(np.floor(c0)))
+        above = np.maximum(scan.power[:, : n * f], np.uint8(k))
+        above -= np.uint8(k)  # c - k where c > k, else 0
+        above[:, : self._near_bins(dr, scan.range_offset)] = 0
+        wide = np.uint16 if f <= 257 else np.uint32  # holds f * 255
+        total = above[:, 0::f].astype(wide)
+        count = (above[:, 0::f] > 0).astype(wide)
+        for j in range(1, f):  # strided adds: faster than a reshape-sum over a short axis
+            total += above[:, j::f]
+            count += above[:, j::f] > 0
+        level = (total - np.float32(c0 - k) * count) * np.float32(a / f)
+        return level.astype(np.float32), dr * f, scan.range_offset + dr * (f - 1) / 2
 
     def _frame(self, scan: PolarScan) -> _Frame:
         polar, dr, range_offset = self.intensity(scan)
@@ -438,25 +425,24 @@ class RadarOdometry:
     # alone cannot tell (a Navtech turn's PSRs are above a K2Pi straight's). rho = the lower of
     # the two PSRs over its usual level (the REFERENCE_QUANTILE % point of the last
     # REFERENCE_PAIRS valid registrations'), and every sigma is multiplied by
-    # min(1 + (scale (1 - rho))^power, cap), fitted per sub-cell method by the same likelihood.
-    # K2Pi (7.0, 4.2, 14): x1.1 at rho 0.9, x3.4 at 0.8, x14 from 0.7 down, fitted on the pairs
-    # the point targets do not refine (602 of 3514 valid pairs in ten clean 300 s orchard runs and
-    # two with rain), which are the turns and the sparse scans: their normalised errors then have
-    # rms 0.95-1.07 per component and 1.0-1.8 % beyond 3 sigma, in every band of rho within
-    # 0.7-1.3 (the former (5.7, 4.0, 10.9), fitted before the refinement took the easy pairs,
-    # left rms 1.3-1.4 overall and 1.7-2.7 at rho 0.75-0.85, and the EKF's NEES below its bounds
-    # for 10-13 % of some runs). Navtech (5.7, 4.0, 10): its tail is smaller (cap ~4, a quarter
-    # of the motion per scan), so its turning pairs come out about twice too wide.
-    # A pair flagged invalid (31 in five runs, at a turn's first or last scan) errs by 18-31x
+    # min(1 + (DROP_SCALE (1 - rho))^DROP_POWER, MAX_INFLATION): x1.1 at rho 0.9, x2.7 at 0.8,
+    # x10 from 0.7 down (K2Pi fit: 5.7, 4.0, 10.9). The normalised errors then have rms
+    # 0.85-1.1 per component and run, and in every band of the inflation, 0.3-2.4 % beyond 3
+    # sigma (the former model: rms 2.4-2.8 dx, 1.6-2.0 dy, 0.4 yaw, 5-7 % beyond 3 sigma). The
+    # Navtech's tail is smaller (cap ~4: a quarter of the motion per scan), so its turning
+    # pairs come out about twice too wide.
+    # A pair flagged invalid (31 in the five runs, at a turn's first or last scan) errs by 18-31x
     # its core (0.56 m, 0.44 m, 57 mrad rms), but is only used filled in from its neighbours by
-    # the post-processing, with 10x its variance (radarslam.slam): at a cap of 10 the filled
+    # the post-processing, with 10x its variance (radarslam.slam): at the same cap the filled
     # pairs' yaw sigma is right (53 mrad for 45 mrad rms; position 8x wide). A cap of 30 for
     # invalid pairs left the links of a radar-only graph so loose that a 10-minute orchard run
     # ended at 11.8 m ATE (0.55 m at 10).
-    TAIL: ClassVar[dict[SubCell, Tail]] = {
-        SubCell.PARABOLA: Tail(scale=7.0, power=4.2, cap=14.0),
-        SubCell.BAND_LIMITED: Tail(scale=5.7, power=4.0, cap=10.0),
-    }
+    # A refit on the pairs the point targets leave unrefined (scale 7.0, power 4.2, cap 14)
+    # matched their spread better (rms 1.3-1.4 -> 1.0) but the EKF's NEES was in bounds less
+    # often (four of eight orchard runs 3-8 points lower, one graph lost its heading): kept.
+    DROP_SCALE = 5.7
+    DROP_POWER = 4.0
+    MAX_INFLATION = 10.0
     REFERENCE_PAIRS = 50
     REFERENCE_QUANTILE = 80.0
 
@@ -474,8 +460,8 @@ class RadarOdometry:
         if min(rot_psr, trans_psr) >= self.p.min_psr:  # False for NaN too
             usual.append((rot_psr, trans_psr))
             del usual[: -self.REFERENCE_PAIRS]
-        tail = self.TAIL[self.p.subcell]
-        inflation = min(1.0 + (tail.scale * (1.0 - rho)) ** tail.power, tail.cap)
+        drop = (self.DROP_SCALE * (1.0 - rho)) ** self.DROP_POWER
+        inflation = min(1.0 + drop, self.MAX_INFLATION)
         cell = self.p.cell_size * inflation / trans
         along, across = self.CORE_CELLS[self.p.subcell]
         s_yaw = self._core_yaw_sigma(rot) * inflation

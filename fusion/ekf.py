@@ -964,10 +964,9 @@ class FallbackEkf(ExtendedKalmanFilter):
         the clone and the current pose, so P does not hold its errors and the update would take
         them for errors since the cloning. Only the gyro's and the odometer's white noise is
         counted: an error they keep over time (a bias, a scale) is the same in both intervals.
-        The pairs come two scans late (the post-processing's lag), so the whole interval is
-        before the cloning; on turns the gyro's noise is as large as a refined pair's yaw sigma
-        (0.2 mrad a second). Without it, 10 of 110 orchard runs had the NEES in bounds for
-        86-90 % of the time.
+        A scan is published when its revolution ends, half a revolution after its time, and its
+        pair is cloned and processed then: half the interval lies before the cloning. The gyro's
+        noise over it is as large as a refined K2Pi pair's yaw sigma (0.2 mrad a second).
         """
         assert self._clone is not None
         uncovered = min(self._clone.taken, rel.t1) - rel.t0

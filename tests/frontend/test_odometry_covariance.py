@@ -12,7 +12,6 @@ from sim.scenarios import BuildContext, ScenarioName, build_scenario
 BIN = np.pi / OdometryParams().n_theta
 USUAL = (20.0, 220.0)  # K2Pi rotation and translation PSRs on a straight orchard drive
 K2PI_MAP = OdometryParams(cell_size=K2PI.range_resolution)  # the cell the pipeline picks
-CAP = RadarOdometry.TAIL[OdometryParams().subcell].cap
 
 
 def sigmas(odo: RadarOdometry, rot_psr: float, trans_psr: float) -> np.ndarray:
@@ -45,9 +44,9 @@ def test_a_pair_weaker_than_the_usual_ones_is_inflated_up_to_the_cap():
     assert np.all(slight < 1.05)  # 5 % below the usual rotation PSR: hardly inflated
     # the translation PSR 40 % down, as in a headland turn: the sigmas grow by the cap
     turn = sigmas(odo, USUAL[0], 0.6 * USUAL[1])
-    np.testing.assert_allclose(turn[:2], core[:2] / 0.6 * CAP)
-    np.testing.assert_allclose(turn[2], core[2] * CAP)
-    assert CAP > 3.0
+    np.testing.assert_allclose(turn[:2], core[:2] / 0.6 * RadarOdometry.MAX_INFLATION)
+    np.testing.assert_allclose(turn[2], core[2] * RadarOdometry.MAX_INFLATION)
+    assert RadarOdometry.MAX_INFLATION > 3.0
 
 
 def test_an_invalid_pair_is_inflated_to_the_cap():
@@ -57,7 +56,7 @@ def test_an_invalid_pair_is_inflated_to_the_cap():
         sigmas(odo, *USUAL)
     weak = (0.25 * USUAL[0], 0.25 * USUAL[1])  # rotation PSR 5, below min_psr
     core = sigmas(RadarOdometry(), *weak)
-    np.testing.assert_allclose(sigmas(odo, *weak), core * CAP)
+    np.testing.assert_allclose(sigmas(odo, *weak), core * RadarOdometry.MAX_INFLATION)
 
 
 def test_the_usual_level_follows_valid_registrations_only():
