@@ -976,7 +976,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         return np.diag([travel, travel, yaw]) * span
 
     def _white_noise(self, sensor: Sensor, t: float) -> float:
-        """The sensor's white-noise variance per second, 0 once it has been silent for a while."""
+        """The sensor's white-noise variance per second, 0 once it has been silent for longer than
+        gyro_silence."""
         heard, density = self._white.get(sensor, (-np.inf, 0.0))
         return density if t - heard <= self.params.gyro_silence else 0.0
 
