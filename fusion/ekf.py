@@ -531,8 +531,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.t: float | None = None
         self._odometer_t: float | None = None
         self._gyro_t: float | None = None  # the latest gyro sample's time
-        # per motion sensor: (time heard, white-noise variance per second of what it drives)
-        self._white: dict[Sensor, tuple[float, float]] = {}
+        # per motion sensor: the white-noise variance per second of what it drives
+        self._white: dict[Sensor, float] = {}
         self._yaw_run: list[float] = []  # the latest gated-out radar yaw innovations (rad)
         self.bias_steps = 0
         self.turn_rate_steps = 0  # heading runs on radar alone (see _check_heading_run)
@@ -700,7 +700,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         z = np.array([sample.yaw_rate])
         r = np.array([[sample.sigma**2]])
         if self._gyro_t is not None and sample.t > self._gyro_t:
-            self._white[Sensor.GYRO] = (sample.t, sample.sigma**2 * (sample.t - self._gyro_t))
+            self._white[Sensor.GYRO] = sample.sigma**2 * (sample.t - self._gyro_t)
         self._gyro_t = sample.t
         return self._gated_update(Sensor.GYRO, sample.t, z, h @ self.x, h, r)
 
@@ -719,7 +719,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         `_check_slip`), spread so that the information per second is the same at any rate."""
         interval = ODOMETER_INTERVAL if self._odometer_t is None else sample.t - self._odometer_t
         self._odometer_t = sample.t
-        self._white[Sensor.ODOMETER] = (sample.t, sample.sigma**2 * max(interval, 0.0))
+        self._white[Sensor.ODOMETER] = sample.sigma**2 * max(interval, 0.0)
         correlated = self._odometer_scale_var * sample.speed**2 * self.params.odometer_error_time
         return sample.sigma**2 + correlated / max(interval, MIN_ODOMETER_INTERVAL)
 
@@ -978,8 +978,10 @@ class FallbackEkf(ExtendedKalmanFilter):
     def _white_noise(self, sensor: Sensor, t: float) -> float:
         """The sensor's white-noise variance per second, 0 once it has been silent for longer than
         gyro_silence."""
-        heard, density = self._white.get(sensor, (-np.inf, 0.0))
-        return density if t - heard <= self.params.gyro_silence else 0.0
+        heard = self._gyro_t if sensor is Sensor.GYRO else self._odometer_t
+        if heard is None or t - heard > self.params.gyro_silence:
+            return 0.0
+        return self._white.get(sensor, 0.0)
 
     def _check_heading_run(
         self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray, rel: RelativePose
