@@ -6,19 +6,21 @@ and sets `self.F`; its `update` already uses the Joseph form, and a residual hoo
 bookkeeping copies (the filter runs tens of thousands of steps per run): results are bit-identical.
 
 State (6): [x, y, yaw, v, yaw_rate, gyro_bias], world frame ENU/REP-103, v along the body x axis.
-While a radar clone is held the state is augmented to 9 with the cloned pose [xc, yc, yawc].
+Each radar clone held augments it by 3, the cloned pose [xc, yc, yawc].
 
 Design choices
 - Process model: constant speed and turn rate (midpoint integration, sub-stepped to at most
-  `EkfParams.max_step`), driven by white acceleration and yaw acceleration noise, a random walk on
-  the gyro bias and a small position noise for wheel slip / model error.
+  `EkfParams.max_step`); white acceleration and yaw acceleration make v and yaw_rate random walks
+  that step between prediction steps (see `process_noise`), with a random walk on the gyro bias
+  and a small position noise for wheel slip / model error.
 - Gyro and odometer are *measurements*, not control inputs: gyro z = yaw_rate + bias, odometer
   z = v (its speed field; the cumulative distance is not used). The state keeps v and yaw_rate, so
   the filter coasts on them through a gyro or odometer outage. The bias is only observable through
   yaw information (GNSS track, radar relative poses, landmarks), which splits yaw_rate from bias.
 - Radar odometry (T_0^-1 T_1) uses stochastic cloning: `clone(t0)` copies the pose into the state
-  with its full cross-covariance, `update_relative(rel)` applies h = T_clone^-1 T_now and re-clones
-  at rel.t1 for the next pair.
+  with its full cross-covariance, `update_relative(rel)` applies h = T_clone0^-1 T_clone1 (or
+  T_now) and re-clones at rel.t1 for the next pair. Scans arrive after their time, so a radar
+  clock clones the pose at each expected scan time as the filter passes it (see `clone`).
 - Every update is Mahalanobis-gated (chi-square at `gate_probability`); per sensor the filter counts
   accepted / rejected / skipped updates and keeps the last NIS and a bounded NIS history.
 - Sensor faults that pass the per-update gate: GNSS fixes whose mean innovation over
@@ -67,10 +69,8 @@ from radarslam.types import (
 IX, IY, IYAW, IV, IW, IB = range(6)
 N_CORE = 6
 N_POSE = 3
-N_AUGMENTED = N_CORE + N_POSE
+N_AUGMENTED = N_CORE + N_POSE  # with one clone
 POSE = slice(0, N_POSE)
-CLONE = slice(N_CORE, N_AUGMENTED)
-ICLONE_YAW = N_CORE + 2
 POSE_DOF = 3
 MAX_MEASUREMENT_DIM = 3
 
@@ -78,6 +78,12 @@ MAX_MEASUREMENT_DIM = 3
 NIS_HISTORY = 500
 # a clone matches a relative pose when their start times agree to this (s)
 CLONE_TIME_TOLERANCE = 1e-6
+# The radar clock (see `clone`): a clone taken on it stands for a scan whose time is within this
+# share of the scan period, the clock keeps cloning for this many periods after the latest scan,
+# and no more than this many clones are held (the oldest goes).
+CLOCK_TOLERANCE = 0.25
+CLOCK_PERIODS = 3
+MAX_CLONES = 4
 # a span this close above a multiple of max_step takes no extra prediction step
 STEP_ROUNDING = 1e-9
 TWO_PI = 2.0 * math.pi
@@ -133,7 +139,10 @@ class EkfParams:
     # let a 3 m GNSS bias back in (everything_degraded seed 1: NEES in bounds 64 % at 1e-4,
     # 96 % at 2e-5; the other scenarios within 3 points either way).
     bias_random_walk: float = 2e-5
-    position_noise: float = 0.02  # m/sqrt(s) on x and y (slip, model error)
+    # m/sqrt(s) on x and y (slip, model error). At 0.02, with the radar clock and the rates held
+    # over a step, the filter was under-confident: on 55 orchard runs 3.9 % of the poses fell
+    # below the NEES bounds; at 0.01 3.4 %, and no run was in bounds less than 90 % of the time.
+    position_noise: float = 0.01
     # Wheel speed errors that do not average out (scale error, slip): a relative speed error this
     # large, correlated over odometer_error_time. Each sample's variance grows by
     # (sigma v)^2 * error_time / sample interval, so the information per second is the same at any
@@ -242,24 +251,23 @@ def process_noise(
 ) -> np.ndarray:
     """Discrete Q over the core state for one step of dt.
 
-    White acceleration acts along the heading on (position, v), white yaw acceleration on
-    (yaw, yaw_rate) — each pair gets q * [[dt^3/3, dt^2/2], [dt^2/2, dt]] — plus a position noise
-    on x, y and a random walk on the bias. yaw_accel_noise defaults to the params' one.
+    White acceleration drives v and white yaw acceleration the yaw rate as random walks that
+    step at the end of each prediction step (q dt on v and on yaw_rate alone), plus a position
+    noise on x, y and a random walk on the bias. yaw_accel_noise defaults to the params' one.
+
+    The rates hold over a step because the gyro and the odometer report the rate for the
+    interval that follows their sample (the zero-order hold robot integrators assume, and the
+    simulator's). The continuous model's cross terms (q dt^2 / 2 between yaw and yaw rate) made
+    every gyro innovation move the heading already integrated, as if the rate had changed within
+    the last step: over a headland U-turn's ramp to 0.44 rad/s, half the ramp times the gyro
+    interval, 2.2 mrad, 1.4 times the filter's heading sigma, undone at the ramp down (orchard
+    runs, seeds 0-4: the poses above the NEES bounds 1.9 % -> 0.9 %).
     """
     q = np.zeros((N_CORE, N_CORE))
-    c, s = math.cos(x[IYAW]), math.sin(x[IYAW])
     yaw_accel = params.yaw_accel_noise if yaw_accel_noise is None else yaw_accel_noise
-    qa, qw = params.accel_noise**2, yaw_accel**2
-    slip = params.position_noise**2 * dt
-    pos, cross = qa * dt**3 / 3.0, qa * dt**2 / 2.0
-    q[IX, IX], q[IY, IY] = pos * c * c + slip, pos * s * s + slip
-    q[IX, IY] = q[IY, IX] = pos * c * s
-    q[IX, IV] = q[IV, IX] = cross * c
-    q[IY, IV] = q[IV, IY] = cross * s
-    q[IV, IV] = qa * dt
-    q[IYAW, IYAW] = qw * dt**3 / 3.0
-    q[IYAW, IW] = q[IW, IYAW] = qw * dt**2 / 2.0
-    q[IW, IW] = qw * dt
+    q[IX, IX] = q[IY, IY] = params.position_noise**2 * dt
+    q[IV, IV] = params.accel_noise**2 * dt
+    q[IW, IW] = yaw_accel**2 * dt
     q[IB, IB] = params.bias_random_walk**2 * dt
     return q
 
@@ -282,21 +290,22 @@ def gnss_jacobian(x: np.ndarray, lever_arm: Sequence[float]) -> np.ndarray:
     return h
 
 
-def relative_pose_h(x: np.ndarray) -> np.ndarray:
-    """T_clone^-1 T_current as (dx, dy, dyaw) for the augmented state."""
-    return between(x[CLONE], x[POSE])
+def relative_pose_h(x: np.ndarray, start: int = N_CORE, end: int = 0) -> np.ndarray:
+    """T_start^-1 T_end as (dx, dy, dyaw), for the poses at state indices start and end (by
+    default the first clone and the current pose)."""
+    return between(x[start : start + N_POSE], x[end : end + N_POSE])
 
 
-def relative_pose_jacobian(x: np.ndarray) -> np.ndarray:
-    """d relative_pose_h / d x (3 x 9)."""
-    c, s = math.cos(x[ICLONE_YAW]), math.sin(x[ICLONE_YAW])
+def relative_pose_jacobian(x: np.ndarray, start: int = N_CORE, end: int = 0) -> np.ndarray:
+    """d relative_pose_h / d x (3 x len(x))."""
+    c, s = math.cos(x[start + 2]), math.sin(x[start + 2])
     rt = np.array([[c, s], [-s, c]])
-    d = x[:2] - x[N_CORE : N_CORE + 2]
-    h = np.zeros((3, N_AUGMENTED))
-    h[:2, IX : IY + 1] = rt
-    h[:2, N_CORE : N_CORE + 2] = -rt
-    h[:2, ICLONE_YAW] = np.array([[-s, c], [-c, -s]]) @ d
-    h[2, IYAW], h[2, ICLONE_YAW] = 1.0, -1.0
+    d = x[end : end + 2] - x[start : start + 2]
+    h = np.zeros((3, len(x)))
+    h[:2, end : end + 2] = rt
+    h[:2, start : start + 2] = -rt
+    h[:2, start + 2] = np.array([[-s, c], [-c, -s]]) @ d
+    h[2, end + 2], h[2, start + 2] = 1.0, -1.0
     return h
 
 
@@ -512,7 +521,7 @@ class _OdometerTravel:
 
 @dataclass
 class _Clone:
-    t: float  # nominal time (the relative pose's t0)
+    t: float  # the scan time it stands for (its clock time until a scan claims it)
     offset: np.ndarray  # own motion from t to the filter time at which the pose was cloned
     taken: float  # that filter time
 
@@ -546,7 +555,10 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.x = np.zeros(N_CORE)
         self.P = self.params.initial_covariance()
         self.stats: dict[Sensor, SensorStats] = {s: SensorStats() for s in Sensor}
-        self._clone: _Clone | None = None
+        self._clones: list[_Clone] = []  # in state order
+        self._period: float | None = None  # the radar's scan period, from its latest pair
+        self._tick: float | None = None  # when the radar clock clones next
+        self._last_scan: float | None = None
         self._chain = _MotionChain(self.params.max_lag)
         self._dt = 0.0
         self._gates: dict[int, float] = {}
@@ -563,7 +575,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         self._set_dim(N_CORE)
         self.x, self.P = x, 0.5 * (P + P.T)
         self.t = float(t)
-        self._clone = None
+        self._clones.clear()
+        self._tick = None
         self._chain.restart(t)
         self._gnss_bias.forget()
 
@@ -637,7 +650,7 @@ class FallbackEkf(ExtendedKalmanFilter):
 
     @property
     def has_clone(self) -> bool:
-        return self._clone is not None
+        return bool(self._clones)
 
     # --- prediction ----------------------------------------------------------------------------
 
@@ -677,10 +690,19 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.x[:N_CORE] = new
 
     def predict_to(self, t: float) -> None:
-        """Predict up to time t in steps of at most max_step (no-op if t is not ahead)."""
+        """Predict up to time t in steps of at most max_step (no-op if t is not ahead), cloning
+        the pose on the radar clock's ticks on the way."""
         if self.t is None:
             self._start(t)
             return
+        while (tick := self._due_tick(t)) is not None:
+            self._predict_span(tick)
+            self._augment(_Clone(tick, np.zeros(N_POSE), tick))
+            self._tick = tick + self._period if self._period is not None else None
+        self._predict_span(t)
+
+    def _predict_span(self, t: float) -> None:
+        assert self.t is not None
         span = t - self.t
         if span <= 0.0:
             return
@@ -807,39 +829,47 @@ class FallbackEkf(ExtendedKalmanFilter):
         return True
 
     def clone(self, t: float) -> bool:
-        """Clone the pose at radar scan time t into the state (replacing any clone held)."""
+        """Hold a clone of the pose at radar scan time t (dropping older clones).
+
+        A scan is published when its revolution ends, after its time: cloning then is late, and
+        the filter's own motion since t is not in P. So the filter keeps a radar clock, phased
+        on the latest scan and ticking once per scan period, and clones the pose on each tick
+        as its time passes it; a scan then claims the clone of its tick. Without a matching tick
+        (the first scans, a changed period) the pose is cloned now and the pair shifted by the
+        filter's own motion since t, its white noise added (see `_own_motion_noise`).
+        """
         if self.t is None:
             self._start(t)
         self.predict_to(t)
-        offset = self._chain.since(t)
-        if offset is None:
-            self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
-            self._drop_clone()
-            return False
-        self._drop_clone()
-        j = np.zeros((N_AUGMENTED, N_CORE))
-        j[:N_CORE, :N_CORE] = np.eye(N_CORE)
-        j[CLONE, POSE] = np.eye(N_POSE)
-        self.x = j @ self.x
-        self.P = j @ self.P @ j.T
-        self._set_dim(N_AUGMENTED)
-        assert self.t is not None
-        self._clone = _Clone(t, offset, self.t)
+        self._drop_clones_before(t)
+        self._last_scan = t
+        if self._claim(t) is None:
+            offset = self._chain.since(t)
+            if offset is None:
+                self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
+                self._schedule()
+                return False
+            assert self.t is not None
+            self._augment(_Clone(t, offset, self.t))
+        self._schedule()
         return True
 
     def update_relative(self, rel: RelativePose, reclone: bool = True) -> bool:
-        """Radar odometry T_0^-1 T_1 against the clone taken at rel.t0; re-clones at rel.t1.
+        """Radar odometry T_0^-1 T_1 against the clone of the scan at rel.t0, and the clone of
+        the scan at rel.t1 or else the current pose; re-clones at rel.t1 for the next pair.
 
-        Skipped (and counted) when there is no clone, rel.t0 does not match the clone time, rel is
-        invalid or too old; gated like every update.
+        Skipped (and counted) when no clone stands for rel.t0, rel is invalid or too old; gated
+        like every update.
         """
         stats = self.stats[Sensor.RADAR]
         reason = self._relative_skip_reason(rel)
         if reason is SkipReason.STALE:
             stats.skipped[reason] += 1
-            self._drop_clone()
+            self._drop_clones_before(rel.t1)
             return False
         self.predict_to(rel.t1)
+        if rel.valid and rel.t1 > rel.t0:
+            self._period = rel.t1 - rel.t0
         applied = False
         if reason is not None:
             stats.skipped[reason] += 1
@@ -884,12 +914,76 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.F = np.eye(n)
         self.Q = np.zeros((n, n))
 
-    def _drop_clone(self) -> None:
-        if self.dim_x != N_CORE:
-            self.x = self.x[:N_CORE].copy()
-            self.P = self.P[:N_CORE, :N_CORE].copy()
-            self._set_dim(N_CORE)
-        self._clone = None
+    @staticmethod
+    def _block(i: int) -> int:
+        """State index of clone i's pose."""
+        return N_CORE + N_POSE * i
+
+    def _augment(self, clone: _Clone) -> None:
+        """Append a clone of the current pose, with its full cross-covariance."""
+        if len(self._clones) >= MAX_CLONES:
+            self._drop(min(range(len(self._clones)), key=lambda i: self._clones[i].t))
+        n = self.dim_x
+        j = np.zeros((n + N_POSE, n))
+        j[:n, :n] = np.eye(n)
+        j[n:, POSE] = np.eye(N_POSE)
+        self.x = j @ self.x
+        self.P = j @ self.P @ j.T
+        self._set_dim(n + N_POSE)
+        self._clones.append(clone)
+
+    def _drop(self, i: int) -> None:
+        keep = np.r_[0 : self._block(i), self._block(i + 1) : self.dim_x]
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        self._set_dim(len(keep))
+        del self._clones[i]
+
+    def _drop_clones_before(self, t: float) -> None:
+        """Drop the clones of scans before t (and clock ticks too early to stand for it)."""
+        for i in reversed(range(len(self._clones))):
+            if self._clones[i].t < t - self._tolerance():
+                self._drop(i)
+
+    def _tolerance(self) -> float:
+        if self._period is None:
+            return CLONE_TIME_TOLERANCE
+        return max(CLONE_TIME_TOLERANCE, CLOCK_TOLERANCE * self._period)
+
+    def _find(self, t: float, tolerance: float) -> int | None:
+        near = [(abs(c.t - t), i) for i, c in enumerate(self._clones) if abs(c.t - t) <= tolerance]
+        return min(near)[1] if near else None
+
+    def _claim(self, t: float) -> int | None:
+        """The clone standing for the scan at t, its time set to t and its offset to the own
+        motion from t to when it was taken; None if there is none (or t is too old)."""
+        i = self._find(t, self._tolerance())
+        if i is None:
+            return None
+        clone = self._clones[i]
+        if clone.t != t:
+            then, taken = self._chain.at(t), self._chain.at(clone.taken)
+            if then is None or taken is None:
+                return None
+            clone.t, clone.offset = t, between(then, taken)
+        return i
+
+    def _schedule(self) -> None:
+        """Phase the radar clock on the latest scan: its first tick after the filter time."""
+        if self._period is None or self._last_scan is None or self.t is None:
+            self._tick = None
+            return
+        ahead = math.floor((self.t - self._last_scan) / self._period) + 1
+        self._tick = self._last_scan + max(ahead, 1) * self._period
+
+    def _due_tick(self, t: float) -> float | None:
+        """The clock tick up to t, while the radar was heard within CLOCK_PERIODS periods."""
+        tick, period, last = self._tick, self._period, self._last_scan
+        if tick is None or period is None or last is None or self.t is None:
+            return None
+        if not self.t < tick <= t or tick > last + CLOCK_PERIODS * period:
+            return None
+        return tick
 
     def _advance(self, sensor: Sensor, t: float) -> bool:
         """Predict to t; False (and counted) when t is more than max_lag behind."""
@@ -922,10 +1016,11 @@ class FallbackEkf(ExtendedKalmanFilter):
         t[POSE, POSE] = m
         self.x = self.x.copy()
         self.x[POSE] = pose
-        if self._clone is not None:
-            t[CLONE, POSE] = m - np.eye(N_POSE)
-            correction = compose(pose, inverse(old_pose))
-            self.x[CLONE] = compose(correction, self.x[CLONE])
+        correction = compose(pose, inverse(old_pose))
+        for k in range(len(self._clones)):
+            clone = slice(self._block(k), self._block(k) + N_POSE)
+            t[clone, POSE] = m - np.eye(N_POSE)
+            self.x[clone] = compose(correction, self.x[clone])
         p = t @ self.P @ t.T
         p[POSE, POSE] = 0.5 * (cov + cov.T)
         self.P = 0.5 * (p + p.T)
@@ -935,42 +1030,50 @@ class FallbackEkf(ExtendedKalmanFilter):
             return SkipReason.INVALID
         if self.t is not None and rel.t1 < self.t - self.params.max_lag:
             return SkipReason.STALE
-        if self._clone is None:
+        if not self._clones:
             return SkipReason.NO_CLONE
-        if abs(rel.t0 - self._clone.t) > CLONE_TIME_TOLERANCE:
+        if self._find(rel.t0, CLONE_TIME_TOLERANCE) is None:
             return SkipReason.CLONE_MISMATCH
         return None
 
     def _relative_update(self, rel: RelativePose) -> bool:
-        assert self._clone is not None
-        motion = self._chain.since(rel.t1)
+        """h = T_start^-1 T_end: the clone of rel.t0 against the clone of rel.t1 if the clock
+        took one, else against the current pose; the pair is moved to when each was taken."""
+        start = self._find(rel.t0, CLONE_TIME_TOLERANCE)
+        assert start is not None
+        end = self._claim(rel.t1)
+        end = None if end == start else end
+        motion = self._chain.since(rel.t1) if end is None else self._clones[end].offset
         if motion is None:
             self.stats[Sensor.RADAR].skipped[SkipReason.STALE] += 1
             return False
-        z, r = _shift_relative(rel, self._clone.offset, motion)
-        r = r + self._own_motion_noise(rel)
+        z, r = _shift_relative(rel, self._clones[start].offset, motion)
+        r = r + self._own_motion_noise(rel, start, end)
         self._check_slip(rel)
-        self._check_heading_run(z, relative_pose_h(self.x), relative_pose_jacobian(self.x), r, rel)
-        h = relative_pose_jacobian(self.x)  # after a heading run moved the state
-        hx = relative_pose_h(self.x)
+        poses = (self._block(start), 0 if end is None else self._block(end))
+        hx, h = relative_pose_h(self.x, *poses), relative_pose_jacobian(self.x, *poses)
+        self._check_heading_run(z, hx, h, r, rel, poses)
+        h = relative_pose_jacobian(self.x, *poses)  # after a heading run moved the state
+        hx = relative_pose_h(self.x, *poses)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
 
-    def _own_motion_noise(self, rel: RelativePose) -> np.ndarray:
-        """Covariance of the white noise in the filter's own motion over the part of the pair's
-        interval before the pose was cloned.
+    def _own_motion_noise(self, rel: RelativePose, start: int, end: int | None) -> np.ndarray:
+        """Covariance of the white noise in the filter's own motion over the parts of the pair's
+        interval that lie outside the span between its two poses were taken.
 
-        Moved to the cloning time and the filter time, the pair is compared with the filter's own
-        motion over its interval; the part of that motion before the cloning time is common to
-        the clone and the current pose, so P does not hold its errors and the update would take
-        them for errors since the cloning. Only the gyro's and the odometer's white noise is
-        counted: an error they keep over time (a bias, a scale) is the same in both intervals.
-        A scan is published when its revolution ends, half a revolution after its time, and its
-        pair is cloned and processed then: half the interval lies before the cloning. The gyro's
-        noise over it is as large as a refined K2Pi pair's yaw sigma (0.2 mrad a second).
+        Moved to when its poses were taken, the pair is compared with the filter's own motion
+        over its interval; a part of that motion before the start pose was taken (or after the
+        end clone was) is common to both poses, so P does not hold its errors and the update
+        would take them for errors between the poses. Only the gyro's and the odometer's white
+        noise is counted: an error they keep over time (a bias, a scale) is the same in both.
+        A scan is published when its revolution ends, half a revolution after its time; cloned
+        then, half its pair's interval lay before the cloning, and the gyro's noise over it was
+        as large as a refined K2Pi pair's yaw sigma (0.2 mrad a second). The radar clock's
+        clones are taken on time, so this is 0 once it runs.
         """
-        assert self._clone is not None
-        uncovered = min(self._clone.taken, rel.t1) - rel.t0
-        span = max(uncovered, 0.0)
+        span = max(min(self._clones[start].taken, rel.t1) - rel.t0, 0.0)
+        if end is not None:
+            span += max(rel.t1 - self._clones[end].taken, 0.0)
         yaw = self._white_noise(Sensor.GYRO, rel.t1)
         travel = self._white_noise(Sensor.ODOMETER, rel.t1)
         return np.diag([travel, travel, yaw]) * span
@@ -984,7 +1087,13 @@ class FallbackEkf(ExtendedKalmanFilter):
         return self._white.get(sensor, 0.0)
 
     def _check_heading_run(
-        self, z: np.ndarray, hx: np.ndarray, h: np.ndarray, r: np.ndarray, rel: RelativePose
+        self,
+        z: np.ndarray,
+        hx: np.ndarray,
+        h: np.ndarray,
+        r: np.ndarray,
+        rel: RelativePose,
+        poses: tuple[int, int],
     ) -> None:
         """Radar yaw innovations beyond the gate, `bias_step_run` in a row and all one way: the
         heading turned in a way the filter does not model. Erratic radar outliers (a misjudged
@@ -996,11 +1105,12 @@ class FallbackEkf(ExtendedKalmanFilter):
         turn on radar alone): its variance is widened by the rate the innovations imply.
 
         The heading turned before this pair is about the sum of the run's earlier innovations:
-        the radar measured it, but the gate kept it out. The heading (the clone's with the
-        current one) is corrected by it, and its square goes into the variance of both, fully
+        the radar measured it, but the gate kept it out. The heading (the start clone's with every
+        later pose's) is corrected by it, and its square goes into the variance of all, fully
         correlated, in case the run was radar error after all; no relative update takes that
         back, so the filter owns up to it until GNSS or landmarks fix the heading. This pair's
-        own innovation widens the current yaw only (its update then splits it with the bias).
+        own innovation widens the yaw from its end pose on only (its update then splits it with
+        the bias).
         On everything_degraded (a 0.01 rad/s bias step with a 15 % wheel slip) with the radar's
         calibrated covariance, the earlier version (the whole sum as variance of the current yaw
         alone) kept a 4-6 mrad sigma on a 17-30 mrad heading error: NEES in bounds 33-45 %, now
@@ -1021,22 +1131,35 @@ class FallbackEkf(ExtendedKalmanFilter):
             rate = sum(run) / (len(run) * max(rel.t1 - rel.t0, self.params.max_step))
             self.P[IW, IW] += rate**2
             self.turn_rate_steps += 1
-        self._turn_past(sum(run[:-1]))
-        self.P[IYAW, IYAW] += run[-1] ** 2  # this pair's own turn: the current yaw only
+        past = sum(run[:-1])
+        self._turn(poses[0], past, past**2)
+        self._turn(poses[1], 0.0, run[-1] ** 2)  # this pair's own turn: from its end pose on
         self._yaw_run.clear()
 
-    def _turn_past(self, angle: float) -> None:
-        """The heading was off by `angle` before the clone was taken: turn the clone and the
-        current pose rigidly about the clone's position (the motion since, in the clone's frame,
-        is kept), and add angle^2 along that turn to the covariance."""
-        d = self.x[IX : IY + 1] - self.x[N_CORE : N_CORE + 2]
+    def _turn(self, pivot: int, angle: float, variance: float) -> None:
+        """Turn the pose at state index `pivot` by `angle`, and every later pose (later clones,
+        the current pose) rigidly about its position, so the motion since it, in its frame, is
+        kept; add `variance` along that turn to the covariance."""
+        centre = self.x[pivot : pivot + 2].copy()
         u = np.zeros(self.dim_x)
-        u[[IX, IY, IYAW, ICLONE_YAW]] = -d[1], d[0], 1.0, 1.0
+        u[pivot + 2] = 1.0
         self.x = self.x.copy()
-        self.x[IX : IY + 1] = self.x[N_CORE : N_CORE + 2] + _rot(angle) @ d
-        self.x[[IYAW, ICLONE_YAW]] += angle
+        for i in self._later(pivot):
+            d = self.x[i : i + 2] - centre
+            u[i : i + 3] = -d[1], d[0], 1.0
+            self.x[i : i + 2] = centre + _rot(angle) @ d
+            self.x[i + 2] += angle
+        self.x[pivot + 2] += angle
         self._normalise()
-        self.P += angle**2 * np.outer(u, u)
+        self.P += variance * np.outer(u, u)
+
+    def _later(self, pose: int) -> list[int]:
+        """State indices of the poses taken after the one at index `pose`."""
+        if pose == 0:
+            return []
+        taken = self._clones[(pose - N_CORE) // N_POSE].taken
+        later = [j for j, clone in enumerate(self._clones) if clone.taken > taken]
+        return [0, *(self._block(j) for j in later)]
 
     def _check_slip(self, rel: RelativePose) -> None:
         """Measure the odometer's scale error against the radar pair (travel / arc - 1).
@@ -1163,10 +1286,10 @@ class FallbackEkf(ExtendedKalmanFilter):
         self._log_likelihood = self._likelihood = self._mahalanobis = None
 
     def _normalise(self) -> None:
-        """Wrap yaw (and the clone's yaw) and keep P symmetric."""
+        """Wrap yaw (and the clones' yaws) and keep P symmetric."""
         self.x[IYAW] = wrap(self.x[IYAW])
-        if self.dim_x == N_AUGMENTED:
-            self.x[ICLONE_YAW] = wrap(self.x[ICLONE_YAW])
+        for k in range(len(self._clones)):
+            self.x[self._block(k) + 2] = wrap(self.x[self._block(k) + 2])
         self.P = 0.5 * (self.P + self.P.T)
 
 

@@ -834,11 +834,50 @@ def test_a_late_pair_counts_the_motion_sensors_white_noise_over_its_interval():
     late = driven(2.0)
     assert late.clone(1.0)  # at filter time 2.0: the whole interval lies before the cloning
     expected = np.diag([ODOMETER_SIGMA**2 * ODOMETER_DT] * 2 + [GYRO_SIGMA**2 * GYRO_DT]) * 0.5
-    np.testing.assert_allclose(late._own_motion_noise(pair), expected, rtol=1e-9)
+    np.testing.assert_allclose(late._own_motion_noise(pair, 0, None), expected, rtol=1e-9)
     on_time = driven(1.0)
     assert on_time.clone(1.0)
-    np.testing.assert_allclose(on_time._own_motion_noise(pair), 0.0)
+    np.testing.assert_allclose(on_time._own_motion_noise(pair, 0, None), 0.0)
     late.predict_to(2.0 + 2 * late.params.gyro_silence)  # gyro and odometer silent since 2.0
     assert late.clone(2.5)
     after = RelativePose(2.5, 3.0, d[0], d[1], d[2], pair.covariance, 1.0)
-    np.testing.assert_allclose(late._own_motion_noise(after), 0.0)
+    np.testing.assert_allclose(late._own_motion_noise(after, 0, None), 0.0)
+
+
+def test_the_radar_clock_takes_each_scans_clone_on_time_for_pairs_that_arrive_late():
+    """Scans are published half a revolution after their time. Once the period is known the
+    filter clones the pose at each scan time as it passes it, so a late pair is applied between
+    two clones taken on time and gives the filter an on-time pipeline would (up to the
+    linearisation points): its own motion before the cloning is no longer taken for radar error."""
+    drive = Drive(TURN_RATE)
+    events = sensor_events(drive, 7, 5.0, gnss=False, radar=True)
+    lag, switch = RADAR_DT / 2, 1.0  # pairs come late from the one starting at 1 s
+
+    def late(event: tuple[float, int, object]) -> tuple[float, int, object]:
+        t, order, sample = event
+        if isinstance(sample, RelativePose) and sample.t0 >= switch:
+            return (t + lag, order, sample)
+        return event
+
+    end = 5.0 - lag  # both have then seen the same samples and pairs
+    on_time = start_filter(drive, 7, KNOWN_POSE_SIGMAS)
+    delayed = start_filter(drive, 7, KNOWN_POSE_SIGMAS)
+    clones_held = []
+    for t, _, sample in events:
+        if t <= end:
+            feed(on_time, sample)
+    for t, _, sample in sorted(map(late, events), key=lambda e: (e[0], e[1])):
+        if t > end:
+            break
+        if isinstance(sample, RelativePose):
+            clones_held.append(delayed.dim_x)
+        feed(delayed, sample)
+    on_time.predict_to(end)
+    delayed.predict_to(end)
+    # the late pairs: the clone of their start and the clock's clone of their end
+    assert set(clones_held[round(switch / RADAR_DT) :]) == {N_CORE + 6}
+    assert delayed.stats[Sensor.RADAR].accepted == on_time.stats[Sensor.RADAR].accepted == 19
+    np.testing.assert_allclose(delayed.x[:N_CORE], on_time.x[:N_CORE], atol=5e-4)
+    np.testing.assert_allclose(
+        delayed.P[:N_CORE, :N_CORE], on_time.P[:N_CORE, :N_CORE], rtol=1e-2, atol=1e-7
+    )
