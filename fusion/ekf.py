@@ -100,6 +100,8 @@ READMIT_PROBABILITY = 0.95  # chi-square quantile the window's mean NIS must be 
 FLAGGED_VARIANCE_RATIO = 2.0
 NOMINAL_VARIANCE_SPAN = 60.0  # s: the nominal variance is the smallest reported over this span
 SLIP_SPAN_TOLERANCE = 0.1  # share of odometer_slip_persistence that pair timing may be off
+SLIP_YAW_AGREEMENT = float(chi2.ppf(0.95, 1))  # a slip leaves the pair's yaw in its 95 % bounds
+SHORT_SLIP_SIGMAS = 3.0  # a pair's odometer scale error beyond this many model sigmas may be a slip
 MIN_PAIR_TRAVEL_SIGMAS = 10.0  # a radar pair measures the odometer scale once it moved this far
 
 
@@ -547,6 +549,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         self.turn_rate_steps = 0  # heading runs on radar alone (see _check_heading_run)
         self.gnss_biases = 0  # GNSS bias onsets seen (see _BiasMonitor)
         self.odometer_slips = 0  # onsets of odometer scale errors beyond its model
+        self.short_slips = 0  # radar pairs let in by the travel of a short slip (_own_short_slip)
         self._gnss_bias = _BiasMonitor(self.params.gnss_bias_window)
         self._travel = _OdometerTravel(ODOMETER_TRAVEL_SPAN)
         self._odometer_scale_var = self.params.odometer_scale_sigma**2
@@ -1055,6 +1058,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         self._check_heading_run(z, hx, h, r, rel, poses)
         h = relative_pose_jacobian(self.x, *poses)  # after a heading run moved the state
         hx = relative_pose_h(self.x, *poses)
+        self._own_short_slip(rel, z, hx, h, r, poses)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
 
     def _own_motion_noise(self, rel: RelativePose, start: int, end: int | None) -> np.ndarray:
@@ -1193,6 +1197,47 @@ class FallbackEkf(ExtendedKalmanFilter):
             self.odometer_slips += 1
         self._slipping = slipping
         self._odometer_scale_var = excess if slipping else nominal
+
+    def _own_short_slip(
+        self,
+        rel: RelativePose,
+        z: np.ndarray,
+        hx: np.ndarray,
+        h: np.ndarray,
+        r: np.ndarray,
+        poses: tuple[int, int],
+    ) -> None:
+        """Widen P by the travel a short wheel slip added over the pair, if that alone takes
+        the pair inside its gate.
+
+        A slip shorter than `odometer_slip_persistence` is left to the odometer's correlated
+        error model, which a 20 % slip over a second far exceeds: the radar pair that exposes
+        it was gated out, and without GNSS the slipped travel stayed in the position with a P
+        that did not hold it (gnss_outage_120s seed 8: 0.4 m along the row, NEES in bounds
+        76 %). The pair's end pose and every later one move along the direction of travel by
+        the excess; with it in P the pair is applied and the covariance owns the jump. A pair
+        whose yaw disagrees too shows more than a slip and is left to the gate (let in during a
+        gyro bias step, everything_degraded seed 5 fell from 93 % to 86 %).
+        """
+        travel = self._travel.between(rel.t0, rel.t1)
+        measured = None if travel is None else _scale_error(rel, travel)
+        limit = SHORT_SLIP_SIGMAS * self.params.odometer_scale_sigma
+        if travel is None or measured is None or abs(measured[0]) <= limit:
+            return
+        y, gate = _residual((2,))(z, hx), self._gate(len(z))
+        s = h @ self.P @ h.T + r
+        if _nis(y, s) <= gate or y[2] ** 2 > SLIP_YAW_AGREEMENT * s[2, 2]:
+            return
+        start, end = poses
+        heading = self.x[start + 2] + 0.5 * rel.dyaw
+        along = np.zeros(self.dim_x)
+        for i in [end, *self._later(end)]:
+            along[i : i + 2] = math.cos(heading), math.sin(heading)
+        excess = travel * measured[0] / (1.0 + measured[0])
+        widened = self.P + excess * excess * np.outer(along, along)
+        if _nis(y, h @ widened @ h.T + r) <= gate:
+            self.P = widened
+            self.short_slips += 1
 
     def _landmark_update(
         self,

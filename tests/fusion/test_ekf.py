@@ -735,6 +735,45 @@ def test_a_slipping_odometer_gives_way_to_the_radar():
     assert ekf._odometer_scale_var == nominal
 
 
+def drive_row(
+    ekf: FallbackEkf, t0: float, t1: float, rng: np.random.Generator, slip: tuple[float, float]
+) -> None:
+    """An orchard row without GNSS: 1.5 m/s along x, gyro 100 Hz, odometer 20 Hz reading 30 %
+    long within the `slip` window, one exact radar pair a second delivered half a second late
+    (when the second scan's revolution ends)."""
+    speed = 1.5
+    for k in range(round(t0 / GYRO_DT) + 1, round(t1 / GYRO_DT) + 1):
+        t = k * GYRO_DT
+        ekf.process_gyro(GyroSample(t, rng.normal(0.0, 0.002), 0.002))
+        if k % 5 == 0:
+            scale = 1.3 if slip[0] <= t < slip[1] else 1.0
+            reading = scale * speed + rng.normal(0.0, 0.02)
+            ekf.process_odometer(OdometerSample(t, speed * t, reading, 0.02))
+        if k % 100 == 50 and t > 1.0:
+            pair = RelativePose(t - 1.5, t - 0.5, speed, 0.0, 0.0, np.diag([2e-5, 2e-5, 1e-7]), 20)
+            if ekf.has_clone:
+                ekf.update_relative(pair)
+            else:
+                ekf.clone(t - 0.5)
+
+
+def test_a_short_slip_without_gnss_gives_way_to_the_radar_and_the_covariance_owns_it():
+    """A 30 % slip for 1.5 s, shorter than odometer_slip_persistence, on a row without GNSS:
+    the radar pair that exposes it is let in with the slipped travel in P (gated out, the
+    slipped travel, 0.64 m, stayed in the position with a P that did not hold it: NEES 18)."""
+    rng = np.random.default_rng(3)
+    ekf = FallbackEkf()
+    ekf.reset(
+        0.0, np.array([0.0, 0.0, 0.0, 1.5, 0.0, 0.0]), np.diag([1e-3, 1e-3, 1e-5, 0.01, 1e-4, 1e-6])
+    )
+    drive_row(ekf, 0.0, 40.0, rng, slip=(20.3, 21.8))
+    assert ekf.odometer_slips == 0  # too short to be established
+    assert ekf.short_slips == 2  # the two pairs the slip covers most of
+    assert ekf.stats[Sensor.RADAR].rejected == 0
+    assert abs(ekf.x[0] - 60.0) < 0.1
+    assert ekf.nees(np.array([60.0, 0.0, 0.0])) < chi2.ppf(0.975, 3)
+
+
 def test_a_slip_is_kept_through_radar_pairs_too_weak_to_measure_it():
     """Through a turn the radar pairs are too uncertain to measure the wheel's scale error; the
     slip established before stays until a pair agrees with the wheel (the window was reset by the
