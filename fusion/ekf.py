@@ -1052,13 +1052,14 @@ class FallbackEkf(ExtendedKalmanFilter):
             return False
         z, r = _shift_relative(rel, self._clones[start].offset, motion)
         r = r + self._own_motion_noise(rel, start, end)
-        self._check_slip(rel)
+        scale = self._pair_scale_error(rel)
+        self._check_slip(rel, scale)
         poses = (self._block(start), 0 if end is None else self._block(end))
         hx, h = relative_pose_h(self.x, *poses), relative_pose_jacobian(self.x, *poses)
         self._check_heading_run(z, hx, h, r, rel, poses)
         h = relative_pose_jacobian(self.x, *poses)  # after a heading run moved the state
         hx = relative_pose_h(self.x, *poses)
-        self._own_short_slip(rel, z, hx, h, r, poses)
+        self._own_short_slip(rel, scale, z, hx, h, r, poses)
         return self._gated_update(Sensor.RADAR, rel.t1, z, hx, h, r, angle_rows=(2,))
 
     def _own_motion_noise(self, rel: RelativePose, start: int, end: int | None) -> np.ndarray:
@@ -1165,7 +1166,11 @@ class FallbackEkf(ExtendedKalmanFilter):
         later = [j for j, clone in enumerate(self._clones) if clone.taken > taken]
         return [0, *(self._block(j) for j in later)]
 
-    def _check_slip(self, rel: RelativePose) -> None:
+    def _pair_scale_error(self, rel: RelativePose) -> _ScaleError | None:
+        travel = self._travel.between(rel.t0, rel.t1)
+        return None if travel is None else _scale_error(rel, travel)
+
+    def _check_slip(self, rel: RelativePose, measured: _ScaleError | None) -> None:
         """Measure the odometer's scale error against the radar pair (travel / arc - 1).
 
         An error that keeps one sign over `odometer_slip_persistence` s, longer than the model's
@@ -1176,12 +1181,10 @@ class FallbackEkf(ExtendedKalmanFilter):
         de-weighted a wheel that already gripped again, and cost accuracy). The distance run
         before the slip is established is not added to P: on the orchard runs that let biased
         GNSS back in (everything_degraded NEES in bounds 94 % -> 44 %); GNSS corrects it."""
-        travel = self._travel.between(rel.t0, rel.t1)
-        measured = None if travel is None else _scale_error(rel, travel)
         if measured is None:
             return
         errors = self._scale_errors
-        errors.append((rel.t0, rel.t1, *measured))
+        errors.append((rel.t0, rel.t1, measured.error, measured.variance))
         span = self.params.odometer_slip_persistence
         _prune(errors, rel.t1 - (1.0 + SLIP_SPAN_TOLERANCE) * span)
         covered = sum(t1 - t0 for t0, t1, _, _ in errors)
@@ -1201,6 +1204,7 @@ class FallbackEkf(ExtendedKalmanFilter):
     def _own_short_slip(
         self,
         rel: RelativePose,
+        measured: _ScaleError | None,
         z: np.ndarray,
         hx: np.ndarray,
         h: np.ndarray,
@@ -1219,10 +1223,8 @@ class FallbackEkf(ExtendedKalmanFilter):
         whose yaw disagrees too shows more than a slip and is left to the gate (let in during a
         gyro bias step, everything_degraded seed 5 fell from 93 % to 86 %).
         """
-        travel = self._travel.between(rel.t0, rel.t1)
-        measured = None if travel is None else _scale_error(rel, travel)
         limit = SHORT_SLIP_SIGMAS * self.params.odometer_scale_sigma
-        if travel is None or measured is None or abs(measured[0]) <= limit:
+        if measured is None or abs(measured.error) <= limit:
             return
         y, gate = _residual((2,))(z, hx), self._gate(len(z))
         s = h @ self.P @ h.T + r
@@ -1233,7 +1235,7 @@ class FallbackEkf(ExtendedKalmanFilter):
         along = np.zeros(self.dim_x)
         for i in [end, *self._later(end)]:
             along[i : i + 2] = math.cos(heading), math.sin(heading)
-        excess = travel * measured[0] / (1.0 + measured[0])
+        excess = measured.arc * measured.error  # the travel beyond the radar's arc
         widened = self.P + excess * excess * np.outer(along, along)
         if _nis(y, h @ widened @ h.T + r) <= gate:
             self.P = widened
@@ -1364,16 +1366,22 @@ def _shift_relative(
     return compose(left, motion), j @ np.asarray(rel.covariance, dtype=float) @ j.T
 
 
-def _scale_error(rel: RelativePose, travel: float) -> tuple[float, float] | None:
-    """Odometer travel over a radar pair's arc, less one, and the variance the radar's
-    translation covariance gives it; None while the pair is too short to tell."""
+class _ScaleError(NamedTuple):
+    error: float  # odometer travel over the radar pair's arc, less one
+    variance: float  # of `error`, from the radar's translation covariance
+    arc: float  # m, the radar pair's
+
+
+def _scale_error(rel: RelativePose, travel: float) -> _ScaleError | None:
+    """The odometer's scale error over a radar pair; None while the pair is too short to
+    tell."""
     chord = math.hypot(rel.dx, rel.dy)
     u = np.array([rel.dx, rel.dy]) / max(chord, 1e-12)
     chord_var = float(u @ np.asarray(rel.covariance, dtype=float)[:2, :2] @ u)
     if chord * chord < MIN_PAIR_TRAVEL_SIGMAS**2 * chord_var or chord == 0.0:
         return None
     arc = chord * _arc_per_chord(rel.dyaw)
-    return travel / arc - 1.0, chord_var / (chord * chord)
+    return _ScaleError(travel / arc - 1.0, chord_var / (chord * chord), arc)
 
 
 def _arc_per_chord(turn: float) -> float:
