@@ -127,12 +127,15 @@ def upsampled_correlation(
     out = cross
     for axis, n in enumerate(cross.shape):
         k = np.fft.fftfreq(n) * n
+        if cross.ndim == 1:  # band-limited lines (rings, signatures): only their harmonics count
+            used = np.flatnonzero(cross)
+            k, out = k[used], cross[used]
         # Rows exp(2 pi i (centre + j / factor) k / n), j = -half..half, as running products
         # of the first row and the step: a complex exponential per column, not per entry.
         first, step = np.exp(
             2j * np.pi * np.outer([centre[axis] - half / factor, 1 / factor], k) / n
         )
-        kernel = np.empty((2 * half + 1, n), complex)
+        kernel = np.empty((2 * half + 1, len(k)), complex)
         kernel[0], kernel[1:] = first, step
         kernel = np.cumprod(kernel, axis=0)
         out = np.tensordot(kernel, out, axes=([1], [axis]))

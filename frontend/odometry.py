@@ -57,6 +57,7 @@ class OdometryParams:
     refine_rotation: bool = True  # correct the signature's angle on the aligned maps' rings
     subcell: SubCell = SubCell.PARABOLA  # translation peak refinement (radarslam.odometry picks)
     points: PointParams = field(default_factory=PointParams)  # targets that refine the motion
+    refine_points: bool = True  # refine the motion on point targets (needs refine_rotation)
 
     @property
     def n_pixels(self) -> int:
@@ -177,7 +178,8 @@ class RadarOdometry:
         self.rings = RingCorrelator(self.p.n_pixels // tb, self.p.cell_size * tb)
         self.deskewer = DeskewingResampler(self.grid, self.p.max_range)
         self.previous: _Frame | None = None
-        self.velocity = STILL
+        self.velocity = STILL  # what the next scan is de-skewed with
+        self._last_valid: RelativePose | None = None
         self._registrations: list[PairDiagnostics] = []  # of the latest scan (retries included)
         self._usual_psr: list[tuple[float, float]] = []  # (rotation, translation), valid pairs
 
@@ -293,8 +295,28 @@ class RadarOdometry:
             # The prediction was off (start, acceleration): de-skew both scans with this motion.
             rel, self.previous = self._redraw_and_register(previous, frame, _velocity(rel))
         if rel.valid:
-            self.velocity = _velocity(rel)
+            self.velocity = self._predicted(rel)
         return rel
+
+    def _predicted(self, rel: RelativePose) -> tuple[float, float, float]:
+        """The velocity the next pair should find: the last valid pair's, moved on by its change
+        from the pair before when the two are consecutive. On a turn's ramp or under braking the
+        last velocity alone lags by a pair and sends scans to be de-skewed twice."""
+        last, self._last_valid = self._last_valid, rel
+        now = _velocity(rel)
+        if last is None or last.t1 != rel.t0:
+            return now
+        step = (rel.t1 - rel.t0) / ((rel.t1 - last.t0) / 2)  # the next mid-time, in mid-spacings
+        before = _velocity(last)
+        return (
+            now[0] + step * (now[0] - before[0]),
+            now[1] + step * (now[1] - before[1]),
+            now[2] + step * (now[2] - before[2]),
+        )
+
+    def reset(self) -> None:
+        """Forget the previous scan and the motion: the next scan starts a new sequence."""
+        self.previous, self.velocity, self._last_valid = None, STILL, None
 
     def _redraw_and_register(
         self, previous: _Frame, frame: _Frame, velocity
@@ -334,7 +356,7 @@ class RadarOdometry:
         )
         motion = (trans.dx, trans.dy, yaw)
         cov = self._covariance(rot.psr, trans.psr)
-        if self.p.refine_rotation and valid:
+        if self.p.refine_rotation and self.p.refine_points and valid:
             motion, cov = self._point_refined(prev, cur, motion, cov, rot.psr)
         rel = RelativePose(prev.t, cur.t, *motion, cov, quality, valid)
         self._remember(PairDiagnostics(rel, rot, trans, self.translation.cell_size))

@@ -18,7 +18,7 @@ import numpy as np
 from backend.place_recognition import LoopCandidate, PlaceRecognizer
 from backend.slam import LoopConstraint
 from frontend.fmcw import beat_to_power
-from frontend.odometry import STILL, OdometryParams, RadarOdometry
+from frontend.odometry import OdometryParams, RadarOdometry
 from frontend.ppi import rotate_polar
 from radarslam.config import LoopClosureConfig
 from radarslam.types import PolarScan, PowerEncoding, wrap_angle
@@ -109,7 +109,7 @@ class LoopDetector:
         """Register the new scan, turned by the yaw guess, against the candidate's scan."""
         guess = candidate.yaw_guess
         turned = _turned(compact(scan, self.params), guess)
-        self.registrar.previous, self.registrar.velocity = None, STILL
+        self.registrar.reset()
         self.registrar.process(self.scans[candidate.keyframe_id])
         rel = self.registrar.process(turned)
         if rel is None or not rel.valid or rel.quality < self.cfg.min_quality:

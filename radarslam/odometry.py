@@ -34,7 +34,7 @@ def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> 
     pixels the correlations need; then ~512 pixels, drawn from range bins averaged to the cell."""
     max_range = min(DEFAULT_MAX_RANGE, scan.range_offset + scan.range_resolution * _n_bins(scan))
     cell = scan.range_resolution
-    subcell = SubCell.PARABOLA
+    subcell, refine_points = SubCell.PARABOLA, True
     if 2 * max_range / cell > 1.5 * ROTATION_MAP_PIXELS:
         cell = 2 * max_range / (ROTATION_MAP_PIXELS - 1)
         # Bins averaged to a coarser cell draw point targets sharper than a cell: a parabola's
@@ -42,9 +42,14 @@ def params_for(scan: PolarScan, method: RotationMethod, deskew: bool = True) -> 
         # bin (K2Pi), its smaller spread keeps the EKF consistent (canopy NEES in bounds 97 %,
         # 89 % band-limited) and the drift is the same.
         subcell = SubCell.BAND_LIMITED
+        # Point targets are found on the averaged bins, so they are no finer in range than the
+        # map: no Navtech fit pinned the yaw better than the correlations (0 kept of 1,068 pairs
+        # on simulated orchard, urban, natural and parking drives; K2Pi keeps 123 of 150).
+        refine_points = False
     return OdometryParams(
-        method=method, cell_size=cell, max_range=max_range, deskew=deskew, subcell=subcell
-    )
+        method=method, cell_size=cell, max_range=max_range, deskew=deskew, subcell=subcell,
+        refine_points=refine_points,
+    )  # fmt: skip
 
 
 def _n_bins(scan: PolarScan) -> int:

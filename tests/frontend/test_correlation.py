@@ -25,6 +25,18 @@ def test_upsampled_correlation_is_the_inverse_dft_on_a_fine_grid():
     np.testing.assert_allclose(fine, expected, rtol=1e-9, atol=1e-9)
 
 
+def test_upsampled_correlation_of_a_band_limited_line_skips_only_its_empty_harmonics():
+    rng = np.random.default_rng(4)
+    cross = np.zeros(720, complex)
+    cross[1:181] = rng.normal(size=180) + 1j * rng.normal(size=180)
+    cross[-180:] = np.conj(cross[1:181][::-1])
+    fine = upsampled_correlation(cross, np.array([-40.0]), 1000, span=0.03)
+    s = -40.0 + np.arange(-30, 31) / 1000
+    k = np.fft.fftfreq(720) * 720
+    expected = (np.exp(2j * np.pi * np.outer(s, k) / 720) @ cross).real
+    np.testing.assert_allclose(fine, expected, rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("shift", [3.0, -7.37, 12.505, 0.21])
 def test_two_stage_refinement_finds_the_fractional_shift(shift):
     cross = shifted_cross(360, shift)

@@ -1,11 +1,17 @@
 import numpy as np
 import pytest
 
-from frontend.odometry import OdometryParams, RadarOdometry, antenna_direction, pool_range
+from frontend.odometry import (
+    OdometryParams,
+    RadarOdometry,
+    _velocity,
+    antenna_direction,
+    pool_range,
+)
 from frontend.rotation import RotationMethod
 from frontend.translation import SubCell
 from radarslam.odometry import params_for
-from radarslam.types import PolarScan, PowerEncoding
+from radarslam.types import PolarScan, PowerEncoding, RelativePose
 from sim.motion import MotionParams, MotionSegment, simulate_motion
 from sim.radar import K2PI, NAVTECH, PanoramicRadar
 from sim.scenarios import BuildContext, ScenarioName, build_scenario
@@ -149,9 +155,55 @@ def test_byte_scans_give_the_float_intensity_pooled_to_the_map_cell():
 def test_pooled_maps_refine_the_translation_band_limited_and_bin_maps_by_parabola():
     navtech = params_for(u8_scan(np.zeros((40, 3768), np.uint8)), RotationMethod.RADON)
     assert navtech.cell_size > 0.3 and navtech.subcell is SubCell.BAND_LIMITED
+    assert not navtech.refine_points  # its point targets are no finer than the pooled bins
     k2pi = u8_scan(np.zeros((360, 267), np.uint8), dr=K2PI.range_resolution)
     assert params_for(k2pi, RotationMethod.RADON).subcell is SubCell.PARABOLA
+    assert params_for(k2pi, RotationMethod.RADON).refine_points
     along = {
         s: RadarOdometry(OdometryParams(subcell=s))._covariance(20, 100)[0, 0] for s in SubCell
     }
     assert along[SubCell.BAND_LIMITED] > 4 * along[SubCell.PARABOLA]  # (9.8 / 4.3)^2 cells
+
+
+def pair(t0: float, t1: float, dx: float, dyaw: float, valid: bool = True) -> RelativePose:
+    return RelativePose(t0, t1, dx, 0.0, dyaw, np.eye(3), 10.0, valid)
+
+
+def test_the_next_scan_is_deskewed_with_the_motion_extrapolated_from_two_consecutive_pairs():
+    odo = RadarOdometry()
+    odo.velocity = odo._predicted(pair(0.0, 1.0, 2.0, 0.10))
+    assert odo.velocity == pytest.approx((2.0, 0.0, 0.10))  # one pair: its own velocity
+    odo.velocity = odo._predicted(pair(1.0, 2.0, 3.0, 0.25))  # braking or a turn's ramp
+    assert odo.velocity == pytest.approx((4.0, 0.0, 0.40))
+    odo.velocity = odo._predicted(pair(3.0, 4.0, 3.0, 0.25))  # a gap: no trend across it
+    assert odo.velocity == pytest.approx((3.0, 0.0, 0.25))
+    odo.reset()
+    assert odo.velocity == (0.0, 0.0, 0.0) and odo.previous is None
+    assert odo._predicted(pair(5.0, 6.0, 1.0, 0.0)) == pytest.approx((1.0, 0.0, 0.0))
+
+
+class CountingRedraws(RadarOdometry):
+    redraws = 0
+
+    def _redraw_and_register(self, *args):
+        self.redraws += 1
+        return super()._redraw_and_register(*args)
+
+
+class HoldingTheLastVelocity(CountingRedraws):
+    def _predicted(self, rel):
+        return _velocity(rel)
+
+
+def test_a_turn_ramp_is_deskewed_again_less_often_with_the_extrapolated_motion(natural_scene):
+    ramp = [MotionSegment(3.0, 8.0), MotionSegment(6.0, 8.0, 0.8)]  # 0.4 rad/s^2 over 2 s
+    traj = simulate_motion(ramp, 9.0, MotionParams(smoothing_s=2.0), np.random.default_rng(0))
+    radar = PanoramicRadar(NAVTECH, natural_scene, traj, seed=5)
+    scans = [radar.scan(k) for k in range(4, 24)]  # 1-6 s: the whole ramp
+    redraws = {}
+    for kind in (CountingRedraws, HoldingTheLastVelocity):
+        odo = kind(params_for(scans[0], RotationMethod.RADON))
+        pairs = [odo.process(scan) for scan in scans]
+        assert all(p.valid for p in pairs[1:])
+        redraws[kind] = odo.redraws
+    assert redraws[CountingRedraws] < redraws[HoldingTheLastVelocity]
