@@ -40,6 +40,10 @@ SPEED_GUESSES = (5.0, 10.0, 15.0, 20.0)  # m/s forward, tried when a pair cannot
 NOISE_FLOOR_STRIDE = 7  # bins sampled for the median noise floor
 TYPICAL_RANGE = 50.0  # m, where a yaw-rate error is weighed against the map cell
 DESKEW_REACH = 0.1  # share of the range de-skew may look beyond a pixel (10 m at 100 m)
+# Longest pair (s) whose motion is extrapolated to predict the next: a turn's ramp lasts a second
+# or two. Navtech (0.25 s): urban KITTI drift 0.34 -> 0.16 %. K2Pi (1 s): no gain (orchard drift
+# 1.05 -> 1.06 %, as many redraws), and one of 110 dropout runs fell below 90 % EKF NEES.
+EXTRAPOLATED_PAIR_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -299,12 +303,13 @@ class RadarOdometry:
         return rel
 
     def _predicted(self, rel: RelativePose) -> tuple[float, float, float]:
-        """The velocity the next pair should find: the last valid pair's, moved on by its change
-        from the pair before when the two are consecutive. On a turn's ramp or under braking the
-        last velocity alone lags by a pair and sends scans to be de-skewed twice."""
+        """The velocity the next pair should find, from `rel` (kept for the next call): its own,
+        moved on by its change from the valid pair before when the two are consecutive and
+        short. On a turn's ramp or under braking the last velocity alone lags by a pair, and more
+        scans are de-skewed twice (a Navtech turn in the test: 9 redraws, 3 extrapolated)."""
         last, self._last_valid = self._last_valid, rel
         now = _velocity(rel)
-        if last is None or last.t1 != rel.t0:
+        if last is None or last.t1 != rel.t0 or rel.t1 - rel.t0 > EXTRAPOLATED_PAIR_S:
             return now
         step = (rel.t1 - rel.t0) / ((rel.t1 - last.t0) / 2)  # the next mid-time, in mid-spacings
         before = _velocity(last)

@@ -171,15 +171,21 @@ def pair(t0: float, t1: float, dx: float, dyaw: float, valid: bool = True) -> Re
 
 def test_the_next_scan_is_deskewed_with_the_motion_extrapolated_from_two_consecutive_pairs():
     odo = RadarOdometry()
-    odo.velocity = odo._predicted(pair(0.0, 1.0, 2.0, 0.10))
+    odo.velocity = odo._predicted(pair(0.0, 0.25, 0.5, 0.025))
     assert odo.velocity == pytest.approx((2.0, 0.0, 0.10))  # one pair: its own velocity
-    odo.velocity = odo._predicted(pair(1.0, 2.0, 3.0, 0.25))  # braking or a turn's ramp
+    odo.velocity = odo._predicted(pair(0.25, 0.5, 0.75, 0.0625))  # braking or a turn's ramp
     assert odo.velocity == pytest.approx((4.0, 0.0, 0.40))
-    odo.velocity = odo._predicted(pair(3.0, 4.0, 3.0, 0.25))  # a gap: no trend across it
+    odo.velocity = odo._predicted(pair(0.75, 1.0, 0.75, 0.0625))  # a gap: no trend across it
     assert odo.velocity == pytest.approx((3.0, 0.0, 0.25))
     odo.reset()
     assert odo.velocity == (0.0, 0.0, 0.0) and odo.previous is None
-    assert odo._predicted(pair(5.0, 6.0, 1.0, 0.0)) == pytest.approx((1.0, 0.0, 0.0))
+    assert odo._predicted(pair(5.0, 5.25, 0.25, 0.0)) == pytest.approx((1.0, 0.0, 0.0))
+
+
+def test_pairs_a_revolution_of_a_second_long_are_not_extrapolated():
+    odo = RadarOdometry()
+    odo._predicted(pair(0.0, 1.0, 2.0, 0.10))
+    assert odo._predicted(pair(1.0, 2.0, 3.0, 0.25)) == pytest.approx((3.0, 0.0, 0.25))
 
 
 class CountingRedraws(RadarOdometry):
