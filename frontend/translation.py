@@ -62,7 +62,7 @@ class TranslationCorrelator:
     def estimate(self, previous_hat: np.ndarray, derotated: np.ndarray) -> TranslationEstimate:
         """d such that derotated(q) = previous(q + d); image rows are -x, columns -y."""
         cross = normalised_cross_power(self.spectrum(derotated), previous_hat)
-        surface = sfft.irfft2(cross, s=self.taper.shape, workers=1)
+        surface = sfft.irfft2(cross, s=self.taper.shape, workers=1, overwrite_x=True)  # a temp
         peak = self.find_peak(surface)
         return TranslationEstimate(
             float(peak.shift[0] * self.cell_size),
