@@ -36,7 +36,6 @@ from enum import StrEnum
 import numpy as np
 from scipy import fft as sfft
 from scipy import sparse
-from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
 
 from frontend.correlation import (
@@ -116,6 +115,9 @@ class RotationEstimator:
         # detail is interpolation error tied to the pixel lattice, which would pull angles to zero.
         harmonic = np.abs(np.fft.fftfreq(g.n_theta) * g.n_theta)
         self.band = harmonic[None, :] <= g.angular_band * np.pi * radius
+        # map_coordinates(order=1, mode="grid-wrap") on the rfft2 magnitude, as one sparse
+        # product: the same samples at a fifth of the time.
+        self.resample = _wrapped_bilinear((n_pixels, n_pixels // 2 + 1), *self.coords)
 
     def signature(self, image: np.ndarray, spectrum: np.ndarray | None = None) -> np.ndarray:
         """|R^(gamma, theta)| sampled on the (gamma, theta) grid, shape (n_gamma, n_theta).
@@ -132,7 +134,8 @@ class RotationEstimator:
             if spectrum is None:
                 spectrum = sfft.rfft2(image.astype(np.float32) * self.taper, workers=1)
             magnitude = np.abs(spectrum)
-            polar = map_coordinates(magnitude, self.coords, order=1, mode="grid-wrap")
+            polar = (self.resample @ magnitude.ravel()).astype(magnitude.dtype)
+            polar = polar.reshape(self.coords.shape[1:])
         return np.fft.ifft(np.fft.fft(polar, axis=1) * self.band, axis=1).real
 
     def _explicit(self, image: np.ndarray) -> np.ndarray:
@@ -158,6 +161,22 @@ class RotationEstimator:
             shift, psr, curve = peak.shift[0], peak.psr, peak.surface
         # The scene turns the other way in the sensor frame: a map shift of -phi is a yaw of +phi.
         return RotationEstimate(float(-shift * np.pi / self.grid.n_theta), psr, curve)
+
+
+def _wrapped_bilinear(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray):
+    """Sparse float64 bilinear sampling of an image of `shape` at fractional pixels, the
+    neighbours wrapped around each axis."""
+    r, c = rows.ravel(), cols.ravel()
+    r0, c0 = np.floor(r), np.floor(c)
+    fr, fc = r - r0, c - c0
+    i0, j0 = r0.astype(np.intp) % shape[0], c0.astype(np.intp) % shape[1]
+    i1, j1 = (i0 + 1) % shape[0], (j0 + 1) % shape[1]
+    index = np.concatenate(
+        [i0 * shape[1] + j0, i0 * shape[1] + j1, i1 * shape[1] + j0, i1 * shape[1] + j1]
+    )
+    weight = np.concatenate([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc])
+    sample = np.tile(np.arange(r.size), 4)
+    return sparse.csr_matrix((weight, (sample, index)), shape=(r.size, shape[0] * shape[1]))
 
 
 def _row_through(surface: np.ndarray, row_shift: float) -> np.ndarray:
