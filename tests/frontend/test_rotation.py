@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
+from scipy.ndimage import map_coordinates
 
-from frontend.rotation import RingCorrelator, RotationEstimator, RotationMethod, radial_taper
+from frontend.rotation import (
+    RingCorrelator,
+    RotationEstimator,
+    RotationMethod,
+    _wrapped_bilinear,
+    radial_taper,
+)
 from tests.frontend.synthetic import GRID, render, seen_from, world_points
 
 
@@ -119,3 +126,12 @@ def test_signature_from_a_given_spectrum_is_the_same():
     spectrum = sfft.rfft2(image * est.taper)
     np.testing.assert_array_equal(est.signature(image, spectrum), est.signature(image))
     assert not np.allclose(est.signature(image, spectrum[::-1]), est.signature(image))
+
+
+def test_the_signature_resampling_is_map_coordinates_with_grid_wrap():
+    rng = np.random.default_rng(2)
+    image = rng.random((16, 9)).astype(np.float32)
+    rows, cols = rng.uniform(-20, 20, (3, 50)), rng.uniform(-2, 11, (3, 50))  # wraps both ways
+    sampled = (_wrapped_bilinear(image.shape, rows, cols) @ image.ravel()).reshape(rows.shape)
+    expected = map_coordinates(image, [rows, cols], order=1, mode="grid-wrap")
+    np.testing.assert_allclose(sampled, expected, rtol=1e-6, atol=1e-6)
