@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from frontend.odometry import RadarOdometry  # noqa: E402
 from frontend.rotation import RotationMethod  # noqa: E402
 from radarslam.odometry import params_for  # noqa: E402
+from radarslam.runtime import keep_freed_memory  # noqa: E402
 from sim.radar import K2PI, NAVTECH, PanoramicRadar  # noqa: E402
 from sim.scenarios import BuildContext, ScenarioName, build_scenario  # noqa: E402
 
@@ -88,7 +89,8 @@ def main() -> None:
     )
     args = parser.parse_args()
     clock = time.process_time if args.cpu else time.perf_counter
-    print(f"{'CPU' if args.cpu else 'wall'} time per scan pair, one core")
+    heap = "freed memory reused" if keep_freed_memory() else "default allocator"  # as the CLI
+    print(f"{'CPU' if args.cpu else 'wall'} time per scan pair, one core ({heap})")
     for params in (K2PI, NAVTECH):
         data = scans(params, args.pairs)
         shape = data[0].power.shape

@@ -52,6 +52,7 @@ from radarslam.config import (  # noqa: E402
     SlamConfig,
 )
 from radarslam.datasets import open_dataset  # noqa: E402
+from radarslam.runtime import keep_freed_memory  # noqa: E402
 from radarslam.simulation import simulate  # noqa: E402
 from radarslam.slam import GnssConverter, dataset_datum  # noqa: E402
 from radarslam.types import GnssFix, GroundTruthPose  # noqa: E402
@@ -249,6 +250,7 @@ def main() -> None:
     parser.add_argument("--no-multipath", action="store_true", help="skip the multipath run")
     parser.add_argument("--cpu", action="store_true", help="time in process CPU time, not wall")
     args = parser.parse_args()
+    keep_freed_memory()  # as the CLI does
     combinations = [c.strip() for c in args.combinations.split(",")]
     unknown = [c for c in combinations if c not in COMBINATIONS]
     if unknown:

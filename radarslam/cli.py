@@ -21,6 +21,7 @@ from radarslam.dropout import ESTIMATORS as DROPOUT_ESTIMATORS
 from radarslam.dropout import FAULTS_HELP as DROPOUT_FAULTS_HELP
 from radarslam.dropout import RERUN_HELP as DROPOUT_RERUN_HELP
 from radarslam.errors import ConfigError, RadarSlamError
+from radarslam.runtime import keep_freed_memory
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
 
@@ -333,6 +334,7 @@ def demo(
 
 
 def main(argv: list[str] | None = None) -> None:
+    keep_freed_memory()  # per-scan arrays reuse the heap (forked sweep workers inherit it)
     try:
         code = app(args=argv, prog_name="radarslam", standalone_mode=False)
     except typer.TyperException as exc:  # usage errors: unknown option, invalid choice, ...
