@@ -165,7 +165,8 @@ class RotationEstimator:
 
 def _wrapped_bilinear(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray):
     """Sparse float64 bilinear sampling of an image of `shape` at fractional pixels, the
-    neighbours wrapped around each axis."""
+    neighbours wrapped around each axis. Apart from `_bilinear_taps` (float32 weights, 0 off the
+    image, for the rings): float64 weights keep the samples map_coordinates' to the last bit."""
     r, c = rows.ravel(), cols.ravel()
     r0, c0 = np.floor(r), np.floor(c)
     fr, fc = r - r0, c - c0
