@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import sparse
-
-PIXEL_BLOCK = 16384  # pixels per de-skew block: its temporaries stay in cache
 
 
 @dataclass(frozen=True)
@@ -207,38 +206,20 @@ class DeskewingResampler:
                 velocity[2],
             )
         self._azimuth_geometry(azimuths)
-        taps = _bilinear_taps(polar[self.table_rows])
+        table = _padded_rows(polar[self.table_rows])
         times = np.append(dt_ray[self.order], dt_ray[self.order[0]])
         slope = np.append(np.diff(times), np.float32(0.0))  # position n reads times[n] exactly
-        motion = tuple(float(v) for v in velocity)
         sampled = np.empty(len(self.x), np.float32)
-        for block in range(0, len(self.x), PIXEL_BLOCK):
-            part = slice(block, block + PIXEL_BLOCK)
-            pos, r = self._polar_position(part, times, slope, motion)
-            r -= range_offset
-            r /= range_resolution
-            sampled[part] = _bilinear(taps, polar.shape, pos, r)
+        vx, vy, w = (np.float32(v) for v in velocity)
+        _deskewed_samples(
+            self.time_ray, self.time_fraction, times, slope, self.pos0, self.pos_per_vx,
+            self.pos_per_vy, self.pos_per_w, self.r0, self.range_per_vx, self.range_per_vy,
+            vx, vy, w, np.float32(range_offset), np.float32(range_resolution), table,
+            polar.shape[1], sampled,
+        )  # fmt: skip
         image = np.zeros(self.grid.n_pixels**2, np.float32)
         image[self.inside] = sampled
         return image.reshape(self.grid.n_pixels, self.grid.n_pixels)
-
-    def _polar_position(self, part: slice, times: np.ndarray, slope: np.ndarray, velocity):
-        """(sorted-ray position, range in m) of the pixels in `part` with the motion applied."""
-        ray = self.time_ray[part]
-        dt = slope[ray]  # np.interp(pos0, 0..n, times): slope * (x - j) + times[j]
-        dt *= self.time_fraction[part]
-        dt += times[ray]
-        vx, vy, w = velocity
-        pos = self.pos_per_vx[part] * vx
-        pos += self.pos_per_vy[part] * vy
-        pos += self.pos_per_w[part] * w
-        pos *= dt
-        pos += self.pos0[part]
-        r = self.range_per_vx[part] * vx
-        r += self.range_per_vy[part] * vy
-        r *= dt
-        r += self.r0[part]
-        return pos, r
 
 
 def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndarray:
@@ -248,39 +229,43 @@ def rotate_polar(polar: np.ndarray, azimuths: np.ndarray, phi: float) -> np.ndar
     return ((1 - w) * polar[rows0] + w * polar[rows1]).astype(np.float32)
 
 
-def _bilinear_taps(rows: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Flat float32 views of the four bilinear neighbours (i, j), (i, j+1), (i+1, j), (i+1, j+1)
-    of the rows (the sorted rays with the last before them and the first after), with two spare
+def _padded_rows(rows: np.ndarray) -> np.ndarray:
+    """The rows (the sorted rays with the last before them and the first after) with two spare
     zero bins each: map_coordinates reads past the last bin with weight 0, and a sample off the
-    bins is sent to the spares, so it reads 0 from all four taps."""
+    bins is sent to the spares, so it reads 0 from all four bilinear neighbours."""
     n_rows, n_bins = rows.shape
     table = np.zeros((n_rows, n_bins + 2), np.float32)
     table[:, :n_bins] = rows
-    flat, stride = table.ravel(), n_bins + 2
-    return flat, flat[1:], flat[stride:], flat[stride + 1 :]
+    return table
 
 
-def _bilinear(taps: tuple[np.ndarray, ...], shape: tuple[int, int], pos, f) -> np.ndarray:
-    """map_coordinates(polar, [pos, f], order=1, mode="grid-wrap"), masked to 0 off the bins."""
-    n, n_bins = shape
-    off = f < 0
-    off |= f > n_bins - 1
-    np.copyto(f, np.float32(n_bins), where=off)  # the spare zero bins
-    # grid-wrap of the position into [-1, n): taps row 0 is the last ray, for row -1.
-    if pos.min() <= -1 or pos.max() >= n:
-        out = (pos <= -1) | (pos >= n)
-        pos[out] = np.mod(pos[out] + 1, n) - 1
-    row, col = np.floor(pos), np.floor(f)
-    t_row, t_col = pos - row, f - col
-    row += 1
-    row *= n_bins + 2
-    row += col
-    k = row.astype(np.intp)  # exact: small integers
-    # Two linear blends along range, then one across the rays; each tap is gathered once.
-    near, far = taps[0][k], taps[2][k]
-    near += t_col * (taps[1][k] - near)
-    far += t_col * (taps[3][k] - far)
-    far -= near
-    far *= t_row
-    far += near
-    return far
+@njit(cache=True, nogil=True)
+def _deskewed_samples(
+    time_ray, time_fraction, times, slope, pos0, pos_per_vx, pos_per_vy, pos_per_w, r0,
+    range_per_vx, range_per_vy, vx, vy, w, range_offset, range_resolution, table, n_bins, out,
+):  # fmt: skip
+    """Each pixel's (sorted-ray position, range bin) with the motion applied, sampled as
+    map_coordinates(polar, order=1, mode="grid-wrap") would, masked to 0 off the bins.
+
+    One pass in float32, in the order of the numpy expressions it replaced (bit-identical).
+    """
+    n_rays = np.float32(table.shape[0] - 2)
+    one, last_bin, spare = np.float32(1.0), np.float32(n_bins - 1), np.float32(n_bins)
+    flat, stride = table.ravel(), np.float32(n_bins + 2)
+    for i in range(out.size):
+        ray = time_ray[i]
+        dt = slope[ray] * time_fraction[i] + times[ray]  # np.interp(pos0, 0..n, times)
+        pos = (pos_per_vx[i] * vx + pos_per_vy[i] * vy + pos_per_w[i] * w) * dt + pos0[i]
+        f = (range_per_vx[i] * vx + range_per_vy[i] * vy) * dt + r0[i] - range_offset
+        f /= range_resolution
+        if f < 0 or f > last_bin:
+            f = spare  # the spare zero bins
+        if pos <= -one or pos >= n_rays:  # grid-wrap into [-1, n): row 0 is the last ray
+            pos = np.mod(pos + one, n_rays) - one
+        row, col = np.floor(pos), np.floor(f)
+        t_row, t_col = pos - row, f - col
+        k = int((row + one) * stride + col)  # exact: small integers
+        near, far = flat[k], flat[k + int(stride)]
+        near += t_col * (flat[k + 1] - near)
+        far += t_col * (flat[k + int(stride) + 1] - far)
+        out[i] = (far - near) * t_row + near

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from numba import njit
 from scipy import fft as sfft
 from scipy import sparse
 from scipy.spatial import cKDTree
@@ -204,7 +205,6 @@ class RingGrid:
 
 
 PAD = 2  # zero pixels around a map sampled off its centre
-SAMPLE_BLOCK = 16384  # ring samples per bilinear block
 
 
 class RingCorrelator:
@@ -237,9 +237,8 @@ class RingCorrelator:
             flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
             samples = (self.centred @ flat).reshape(self.rows.shape)
         else:
-            rows = self.rows32 - np.float32(origin[0] / self.cell)
-            cols = self.cols32 - np.float32(origin[1] / self.cell)
-            samples = _bilinear_zero_padded(image, rows, cols)
+            shift = (origin[0] / self.cell, origin[1] / self.cell)
+            samples = _bilinear_zero_padded(image, self.rows32, self.cols32, shift)
         return np.fft.rfft(samples, axis=1)[:, : self.band.shape[1]]
 
     def estimate(self, previous: np.ndarray, current: np.ndarray) -> RotationEstimate:
@@ -269,29 +268,37 @@ def _bilinear_taps(shape: tuple[int, ...], rows: np.ndarray, cols: np.ndarray):
     return index, (top * (1 - fc), top * fc, fr * (1 - fc), fr * fc)
 
 
-def _bilinear_zero_padded(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Bilinear float32 samples at fractional pixels, 0 off the image: the image gets a border of
-    two zero pixels and indices are clipped into it, which is cheaper than masking. Samples go in
-    blocks whose temporaries stay in cache (half the time of one pass over all of them)."""
+def _bilinear_zero_padded(
+    image: np.ndarray, rows: np.ndarray, cols: np.ndarray, shift: tuple[float, float] = (0.0, 0.0)
+) -> np.ndarray:
+    """Bilinear float32 samples at fractional pixels (rows, cols) - shift, 0 off the image: the
+    image gets a border of two zero pixels and indices are clipped into it, which is cheaper
+    than masking."""
     padded = np.pad(np.asarray(image, dtype=np.float32), PAD)
-    flat, n = padded.ravel(), padded.shape[1]
-    shape, rows, cols = rows.shape, rows.ravel(), cols.ravel()
-    out = np.empty(rows.size, np.float32)
-    for start in range(0, rows.size, SAMPLE_BLOCK):
-        part = slice(start, start + SAMPLE_BLOCK)
-        r, c = rows[part] + np.float32(PAD), cols[part] + np.float32(PAD)
+    out = np.empty(rows.shape, np.float32)
+    _sample_padded(
+        padded, rows.astype(np.float32, copy=False).ravel(),
+        cols.astype(np.float32, copy=False).ravel(), np.float32(shift[0]), np.float32(shift[1]),
+        out.ravel(),
+    )  # fmt: skip
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sample_padded(padded, rows, cols, row_shift, col_shift, out):
+    """`_bilinear_zero_padded`'s samples, in float32 (bit-identical to its numpy expressions)."""
+    flat, n, last_row = padded.ravel(), padded.shape[1], padded.shape[0] - 2
+    pad = np.float32(PAD)
+    for i in range(out.size):
+        r, c = (rows[i] - row_shift) + pad, (cols[i] - col_shift) + pad
         r0, c0 = np.floor(r), np.floor(c)
         fr, fc = r - r0, c - c0
-        k = np.clip(r0.astype(np.intp), 0, padded.shape[0] - 2) * n
-        k += np.clip(c0.astype(np.intp), 0, n - 2)
+        k = min(max(int(r0), 0), last_row) * n + min(max(int(c0), 0), n - 2)
         top = flat[k]
         top += fc * (flat[k + 1] - top)
-        k += n
-        bottom = flat[k]
-        bottom += fc * (flat[k + 1] - bottom)
-        top += fr * (bottom - top)
-        out[part] = top
-    return out.reshape(shape)
+        bottom = flat[k + n]
+        bottom += fc * (flat[k + n + 1] - bottom)
+        out[i] = top + fr * (bottom - top)
 
 
 # --- Point targets --------------------------------------------------------------------------
