@@ -87,7 +87,9 @@ def histogram_figure(path: Path, errors: np.ndarray) -> Path:
     values = (np.degrees(errors[:, 2]), errors[:, 0], errors[:, 1])
     for ax, name, v in zip(axes[0], names, values, strict=True):
         lo, hi = np.percentile(v, [1, 99]) if len(v) else (0.0, 1.0)
-        ax.hist(v, bins=50, range=(lo, hi) if hi > lo else None, color="tab:blue")
+        ax.hist(
+            v, bins=50, range=(lo, hi) if hi > lo else None, color="tab:blue", histtype="stepfilled"
+        )
         iqr = np.subtract(*np.percentile(v, [75, 25])) if len(v) else 0.0
         ax.set_title(f"{name}: median {np.median(v):.3g}, iqr {iqr:.3g}", fontsize=9)
     return _save(fig, path)

@@ -6,6 +6,7 @@ from frontend.rotation import (
     RingCorrelator,
     RotationEstimator,
     RotationMethod,
+    _bilinear_zero_padded,
     _wrapped_bilinear,
     radial_taper,
 )
@@ -135,3 +136,15 @@ def test_the_signature_resampling_is_map_coordinates_with_grid_wrap():
     sampled = (_wrapped_bilinear(image.shape, rows, cols) @ image.ravel()).reshape(rows.shape)
     expected = map_coordinates(image, [rows, cols], order=1, mode="grid-wrap")
     np.testing.assert_allclose(sampled, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_off_centre_ring_samples_are_bilinear_with_zeros_beyond_the_map():
+    rng = np.random.default_rng(3)
+    image = rng.random((20, 24)).astype(np.float32)
+    rows, cols = rng.uniform(-5, 25, (4, 60)), rng.uniform(-5, 29, (4, 60))  # some far off
+    shift = (1.3, -2.7)
+    sampled = _bilinear_zero_padded(image, rows, cols, shift)
+    coords = [rows - shift[0], cols - shift[1]]
+    expected = map_coordinates(image, coords, order=1, mode="grid-constant", cval=0.0)
+    assert sampled.shape == rows.shape and np.count_nonzero(expected == 0) > 10
+    np.testing.assert_allclose(sampled, expected, rtol=1e-5, atol=1e-5)
