@@ -29,7 +29,6 @@ rays (the ring estimate of a 0.17 degree turn in place was 40 % short).
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -459,23 +458,44 @@ def point_targets(
 
 def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.ndarray]:
     """(ray, bin) of the local maxima over +-2 rays and bins that stand above `min_level_db` and
-    fall by `contrast_db` `reach` rays and bins away, with room for the centroids."""
-    k, margin = p.reach, p.reach + 2
-    strong = level >= p.min_level_db
-    strong[:margin], strong[-margin:], strong[:, :k], strong[:, -k:] = False, False, False, False
-    ray, col = np.nonzero(strong)
-    # Few cells are strong (~700 of 126k on a Navtech scan): testing only those against their
-    # 24 neighbours is 10x cheaper than a maximum filter over the scan.
-    for d_ray, d_col in itertools.product(range(-2, 3), repeat=2):
-        if d_ray == d_col == 0:
-            continue
-        keep = level[ray, col] >= level[ray + d_ray, col + d_col]
-        ray, col = ray[keep], col[keep]
-    low = level[ray, col] - p.contrast_db
-    compact = np.ones(len(ray), dtype=bool)
-    for d in (-k, k):
-        compact &= (level[ray + d, col] <= low) & (level[ray, col + d] <= low)
-    return ray[compact], col[compact]
+    fall by `contrast_db` `reach` rays and bins away, with room for the centroids (rays `reach`
+    + 2 and bins `reach` from the edges; `reach` >= 2)."""
+    level = np.ascontiguousarray(level, dtype=np.float32)
+    min_level, contrast = np.float32(p.min_level_db), np.float32(p.contrast_db)
+    return _compact_cells(level, min_level, contrast, p.reach)
+
+
+@njit(cache=True, nogil=True)
+def _compact_cells(level, min_level, contrast, k):
+    """`_compact_peaks` in row-major order (as np.nonzero): few cells are strong (~700 of 126k
+    on a Navtech scan), so only those are tested against their neighbours."""
+    n_rays, n_bins = level.shape
+    found = np.empty((2, np.count_nonzero(level >= min_level)), np.intp)
+    count = 0
+    for r in range(k + 2, n_rays - k - 2):
+        for c in range(k, n_bins - k):
+            peak = level[r, c]
+            if not peak >= min_level or not _is_local_max(level, r, c):
+                continue
+            low = peak - contrast
+            if (
+                level[r - k, c] <= low and level[r + k, c] <= low
+                and level[r, c - k] <= low and level[r, c + k] <= low
+            ):  # fmt: skip
+                found[0, count], found[1, count] = r, c
+                count += 1
+    return found[0, :count].copy(), found[1, :count].copy()
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _is_local_max(level, r, c):
+    """No cell within +-2 rays and bins is higher."""
+    peak = level[r, c]
+    for dr in range(-2, 3):
+        for dc in range(-2, 3):
+            if not peak >= level[r + dr, c + dc]:
+                return False
+    return True
 
 
 def refine_motion(
