@@ -6,7 +6,13 @@ import pytest
 import frontend.odometry as odometry_module
 from frontend.odometry import OdometryParams, RadarOdometry
 from frontend.peaks import parabola_vertex
-from frontend.rotation import PointParams, PointTargets, point_targets, refine_motion
+from frontend.rotation import (
+    PointParams,
+    PointTargets,
+    _compact_peaks,
+    point_targets,
+    refine_motion,
+)
 from sim.motion import MotionParams, MotionSegment, simulate_motion
 from sim.radar import K2PI, PanoramicRadar
 from sim.scenarios import BuildContext, ScenarioName, build_scenario
@@ -99,6 +105,33 @@ def test_a_wall_is_not_a_point_target_but_a_pole_beside_it_is():
     found = extract(level, azimuths)
     assert len(found) == 1
     assert found.range[0] == pytest.approx(60.0, abs=0.01)
+
+
+def compact_cells_by_definition(level: np.ndarray, p: PointParams) -> set[tuple[int, int]]:
+    k, found = p.reach, set()
+    for r in range(k + 2, level.shape[0] - k - 2):
+        for c in range(k, level.shape[1] - k):
+            peak = level[r, c]
+            low = peak - p.contrast_db
+            if (
+                peak >= p.min_level_db
+                and peak >= level[r - 2 : r + 3, c - 2 : c + 3].max()
+                and max(level[r - k, c], level[r + k, c], level[r, c - k], level[r, c + k]) <= low
+            ):
+                found.add((r, c))
+    return found
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compact_peaks_are_the_cells_the_definition_gives(dtype):
+    rng = np.random.default_rng(4)
+    level = np.round(rng.exponential(6.0, (60, 50)), 1).astype(dtype)  # ties on the plateaus
+    p = PointParams()
+    ray, col = _compact_peaks(level, p)
+    expected = compact_cells_by_definition(level, p)
+    assert len(expected) > 5
+    assert set(zip(ray.tolist(), col.tolist(), strict=True)) == expected
+    assert np.all(np.diff(ray * level.shape[1] + col) > 0)  # row-major, as np.nonzero
 
 
 def test_a_return_across_the_start_of_the_revolution_is_skipped():
