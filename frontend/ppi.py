@@ -259,10 +259,13 @@ def _deskewed_samples(
         pos = (pos_per_vx[i] * vx + pos_per_vy[i] * vy + pos_per_w[i] * w) * dt + pos0[i]
         f = (range_per_vx[i] * vx + range_per_vy[i] * vy) * dt + r0[i] - range_offset
         f /= range_resolution
-        if f < 0 or f > last_bin:
-            f = spare  # the spare zero bins
+        if not (f >= 0 and f <= last_bin):
+            f = spare  # off the bins (or NaN): the spare zero bins
         if pos <= -one or pos >= n_rays:  # grid-wrap into [-1, n): row 0 is the last ray
             pos = np.mod(pos + one, n_rays) - one
+        if not pos >= -one:  # NaN (a NaN ray time or velocity): no sample rather than a wild read
+            out[i] = np.nan
+            continue
         row, col = np.floor(pos), np.floor(f)
         t_row, t_col = pos - row, f - col
         k = int((row + one) * stride + col)  # exact: small integers

@@ -460,6 +460,8 @@ def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.nd
     """(ray, bin) of the local maxima over +-2 rays and bins that stand above `min_level_db` and
     fall by `contrast_db` `reach` rays and bins away, with room for the centroids (rays `reach`
     + 2 and bins `reach` from the edges; `reach` >= 2)."""
+    if p.reach < 2:  # the compiled loop reads +-2 bins around cells `reach` from the edges
+        raise ValueError(f"PointParams.reach must be at least 2, got {p.reach}")
     level = np.ascontiguousarray(level, dtype=level.dtype if level.dtype.kind == "f" else float)
     as_level = level.dtype.type  # the thresholds in the level's precision, as numpy compares
     return _compact_cells(level, as_level(p.min_level_db), as_level(p.contrast_db), p.reach)

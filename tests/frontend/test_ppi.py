@@ -157,3 +157,15 @@ def test_deskewing_puts_a_return_where_the_target_is_at_the_reference_time():
     x, y = grid.xy()
     assert np.hypot(x[row, col] - target[0], y[row, col] - target[1]) < 0.4
     assert abs(sensor_x[ray]) > 1.0  # the raw return was drawn more than a metre off
+
+
+def test_a_nan_ray_time_leaves_its_pixels_nan_instead_of_reading_outside_the_scan():
+    az = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    times = np.linspace(0.0, 1.0, 360)
+    times[100] = np.nan
+    polar = np.ones((360, 80), np.float32)
+    grid = CartesianGrid(0.5, 161)
+    image = DeskewingResampler(grid, 40.0)(polar, az, times, 0.5, 0.5, 0.0, (5.0, 1.0, 0.3))
+    nan = np.isnan(image)
+    assert 0 < nan.sum() < 0.05 * image.size  # about the pixels timed by that ray
+    assert np.all(image[~nan] <= 1.0 + 1e-5)
