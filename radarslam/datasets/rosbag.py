@@ -174,6 +174,8 @@ def _checked(scan: PolarScan) -> PolarScan:
     data = scan.power if scan.power is not None else scan.beat
     if data is not None and data.dtype.kind == "f" and not np.all(np.isfinite(data)):
         raise DatasetError(f"scan at t={scan.t:.3f} s holds NaN or infinite values")
+    if not (np.all(np.isfinite(scan.ray_times)) and np.all(np.isfinite(scan.azimuths))):
+        raise DatasetError(f"scan at t={scan.t:.3f} s has NaN or infinite ray times or azimuths")
     if len(scan.ray_times) > 1 and np.any(np.diff(scan.ray_times) <= 0):
         raise DatasetError(f"scan at t={scan.t:.3f} s has non-increasing ray times")
     return scan

@@ -122,6 +122,16 @@ def test_nan_in_a_bag_scan_is_a_dataset_error(tmp_path, bag):
         records_of(tmp_path / "nan")
 
 
+@pytest.mark.parametrize("field", ["ray_times", "azimuths"])
+def test_a_nan_ray_time_or_azimuth_in_a_bag_scan_is_a_dataset_error(tmp_path, bag, field):
+    scan = next(r for r in records_of(bag) if isinstance(r, PolarScan))
+    getattr(scan, field)[5] = np.nan
+    with BagWriter(tmp_path / "nan") as w:
+        w.write(scan, 1)
+    with pytest.raises(DatasetError, match="NaN or infinite ray times or azimuths"):
+        records_of(tmp_path / "nan")
+
+
 def test_not_a_dataset(tmp_path):
     (tmp_path / "x.txt").write_text("hello")
     with pytest.raises(DatasetError, match="not a supported dataset"):
