@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
+from numba import njit
 from scipy import fft as sfft
 
 from frontend.fmcw import beat_to_power
@@ -164,6 +165,24 @@ def undistort_yaw(map_yaw: float, direction: int) -> float:
     return map_yaw / (1.0 - direction * map_yaw / (2.0 * np.pi))
 
 
+@njit(cache=True, nogil=True)
+def _pooled_levels(codes, k, near, f, n, c0_above_k, scale):
+    """Per ray, groups of f codes (the first `near` count as 0): (sum of max(c - k, 0) -
+    (c0 - k) (count of c > k)) a / f, in float32 as the numpy expressions it replaced (one pass
+    over the bytes instead of 2 f strided ones)."""
+    out = np.empty((codes.shape[0], n), np.float32)
+    for ray in range(codes.shape[0]):
+        for group in range(n):
+            total, count = 0, 0
+            for i in range(max(group * f, near), group * f + f):
+                c = np.int64(codes[ray, i])
+                if c > k:
+                    total += c - k
+                    count += 1
+            out[ray, group] = (np.float32(total) - c0_above_k * np.float32(count)) * scale
+    return out
+
+
 class RadarOdometry:
     """Feed scans in time order; each call returns the motion since the previous scan."""
 
@@ -249,17 +268,9 @@ class RadarOdometry:
         c0 = median_code + self.p.floor_db / a
         n = self._bins_in_map(scan.n_bins, dr, scan.range_offset) // f
         k = min(255, int(np.floor(c0)))
-        above = np.maximum(scan.power[:, : n * f], np.uint8(k))
-        above -= np.uint8(k)  # c - k where c > k, else 0
-        above[:, : self._near_bins(dr, scan.range_offset)] = 0
-        wide = np.uint16 if f <= 257 else np.uint32  # holds f * 255
-        total = above[:, 0::f].astype(wide)
-        count = (above[:, 0::f] > 0).astype(wide)
-        for j in range(1, f):  # strided adds: faster than a reshape-sum over a short axis
-            total += above[:, j::f]
-            count += above[:, j::f] > 0
-        level = (total - np.float32(c0 - k) * count) * np.float32(a / f)
-        return level.astype(np.float32), dr * f, scan.range_offset + dr * (f - 1) / 2
+        near = self._near_bins(dr, scan.range_offset)
+        level = _pooled_levels(scan.power, k, near, f, n, np.float32(c0 - k), np.float32(a / f))
+        return level, dr * f, scan.range_offset + dr * (f - 1) / 2
 
     def _frame(self, scan: PolarScan) -> _Frame:
         polar, dr, range_offset = self.intensity(scan)
