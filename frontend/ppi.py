@@ -252,7 +252,8 @@ def _deskewed_samples(
     """
     n_rays = np.float32(table.shape[0] - 2)
     one, last_bin, spare = np.float32(1.0), np.float32(n_bins - 1), np.float32(n_bins)
-    flat, stride = table.ravel(), np.float32(n_bins + 2)
+    flat, row_step = table.ravel(), n_bins + 2
+    stride = np.float32(row_step)  # the index is computed in float32, as numpy did
     for i in range(out.size):
         ray = time_ray[i]
         dt = slope[ray] * time_fraction[i] + times[ray]  # np.interp(pos0, 0..n, times)
@@ -269,7 +270,7 @@ def _deskewed_samples(
         row, col = np.floor(pos), np.floor(f)
         t_row, t_col = pos - row, f - col
         k = int((row + one) * stride + col)  # exact: small integers
-        near, far = flat[k], flat[k + int(stride)]
+        near, far = flat[k], flat[k + row_step]
         near += t_col * (flat[k + 1] - near)
-        far += t_col * (flat[k + int(stride) + 1] - far)
+        far += t_col * (flat[k + row_step + 1] - far)
         out[i] = (far - near) * t_row + near

@@ -469,8 +469,8 @@ def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.nd
 
 @njit(cache=True, nogil=True)
 def _compact_cells(level, min_level, contrast, k):
-    """`_compact_peaks` in row-major order (as np.nonzero): few cells are strong (~700 of 126k
-    on a Navtech scan), so only those are tested against their neighbours."""
+    """`_compact_peaks` in row-major order (as np.nonzero): a cell is tested against its
+    neighbours only once it is strong (~700 of 126k on a Navtech scan)."""
     n_rays, n_bins = level.shape
     found = np.empty((2, np.count_nonzero(level >= min_level)), np.intp)
     count = 0
