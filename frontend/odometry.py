@@ -14,9 +14,9 @@ from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
-from numba import njit
 from scipy import fft as sfft
 
+from frontend.compiled import compiled
 from frontend.fmcw import beat_to_power
 from frontend.ppi import CartesianGrid, DeskewingResampler, PpiCache, rotate_polar
 from frontend.rotation import (
@@ -165,7 +165,7 @@ def undistort_yaw(map_yaw: float, direction: int) -> float:
     return map_yaw / (1.0 - direction * map_yaw / (2.0 * np.pi))
 
 
-@njit(cache=True, nogil=True)
+@compiled()
 def _pooled_levels(codes, k, near, f, n, c0_above_k, scale):
     """Per ray, groups of f codes (the first `near` count as 0): (sum of max(c - k, 0) -
     (c0 - k) (count of c > k)) a / f, in float32 as the numpy expressions it replaced (one pass

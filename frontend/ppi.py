@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy import sparse
+
+from frontend.compiled import compiled
 
 
 @dataclass(frozen=True)
@@ -240,7 +241,7 @@ def _padded_rows(rows: np.ndarray) -> np.ndarray:
     return table
 
 
-@njit(cache=True, nogil=True)
+@compiled()
 def _deskewed_samples(
     time_ray, time_fraction, times, slope, pos0, pos_per_vx, pos_per_vy, pos_per_w, r0,
     range_per_vx, range_per_vy, vx, vy, w, range_offset, range_resolution, table, n_bins, out,

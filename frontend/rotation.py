@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
-from numba import njit
 from scipy import fft as sfft
 from scipy import sparse
 from scipy.spatial import cKDTree
 
+from frontend.compiled import compiled
 from frontend.correlation import (
     find_peak,
     normalised_cross_power,
@@ -283,7 +283,7 @@ def _bilinear_zero_padded(
     return out
 
 
-@njit(cache=True, nogil=True)
+@compiled()
 def _sample_padded(padded, rows, cols, row_shift, col_shift, out):
     """`_bilinear_zero_padded`'s samples, in float32 (bit-identical to its numpy expressions)."""
     flat, n, last_row = padded.ravel(), padded.shape[1], padded.shape[0] - 2
@@ -467,7 +467,7 @@ def _compact_peaks(level: np.ndarray, p: PointParams) -> tuple[np.ndarray, np.nd
     return _compact_cells(level, as_level(p.min_level_db), as_level(p.contrast_db), p.reach)
 
 
-@njit(cache=True, nogil=True)
+@compiled()
 def _compact_cells(level, min_level, contrast, k):
     """`_compact_peaks` in row-major order (as np.nonzero): a cell is tested against its
     neighbours only once it is strong (~700 of 126k on a Navtech scan)."""
@@ -489,7 +489,7 @@ def _compact_cells(level, min_level, contrast, k):
     return found[0, :count].copy(), found[1, :count].copy()
 
 
-@njit(cache=True, nogil=True, inline="always")
+@compiled(inline="always")
 def _is_local_max(level, r, c):
     """No cell within +-2 rays and bins is higher."""
     peak = level[r, c]
