@@ -9,7 +9,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -24,6 +24,9 @@ from radarslam.errors import ConfigError, RadarSlamError
 from radarslam.runtime import keep_freed_memory
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
+
+if TYPE_CHECKING:
+    from radarslam.datasets.base import DatasetSummary
 
 RerunOption = Annotated[
     str | None, typer.Option(help="FILE.rrd to write, 'spawn' a viewer, or 'serve' one")
@@ -228,13 +231,33 @@ def parse_sensors(text: str) -> list[Sensor]:
     return [Sensor(n) for n in dict.fromkeys(names)]
 
 
+def _default_sensors(summary: DatasetSummary) -> list[Sensor]:
+    """The dataset's streams, saying which of the graph's inputs it lacks."""
+    from radarslam.slam import dataset_sensors
+
+    chosen = dataset_sensors(summary)
+    lacking = [s.value for s in Sensor if s not in chosen]
+    if lacking:
+        typer.echo(
+            f"radarslam: fusing {', '.join(s.value for s in chosen)}; the dataset has no "
+            f"{', '.join(lacking)} stream",
+            err=True,
+        )
+    return chosen
+
+
 @app.command()
 def slam(
     path: Annotated[Path, typer.Argument(help="any supported dataset with panoramic scans")],
     out: Annotated[Path, typer.Option("--out", help="folder for the results")],
     sensors: Annotated[
-        str, typer.Option(help="streams to fuse, comma-separated")
-    ] = "radar,landmarks,gyro,odometer,gnss",
+        str | None,
+        typer.Option(
+            help="streams to fuse, comma-separated, of: "
+            + ", ".join(s.value for s in Sensor)
+            + " [default: every one the dataset has]"
+        ),
+    ] = None,
     mode: GraphMode = GraphMode.ONLINE,
     rerun: RerunOption = None,
     rerun_every: RerunEveryOption = 1,
@@ -246,9 +269,10 @@ def slam(
     from radarslam.slam import run_slam
     from radarslam.slam_report import format_summary
 
-    cfg = SlamConfig(sensors=parse_sensors(sensors), mode=mode)
+    chosen = parse_sensors(sensors) if sensors is not None else None
     check_output(out, force)
-    open_dataset(path)
+    summary = open_dataset(path).summary()
+    cfg = SlamConfig(sensors=chosen or _default_sensors(summary), mode=mode)
     with (
         rerun_sink(rerun, f"slam {path.name}", rerun_every) as sink,
         progress_bar("slam", unit="scans") as update,

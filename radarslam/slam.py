@@ -77,6 +77,13 @@ def available_sensors(summary: DatasetSummary) -> set[Sensor]:
     return found
 
 
+def dataset_sensors(summary: DatasetSummary) -> list[Sensor]:
+    """Every graph input the dataset supplies, in `Sensor` order; all of them when it has no
+    radar, so that `check_sensors` names the stream that is missing."""
+    have = available_sensors(summary)
+    return [s for s in Sensor if s in have or Sensor.RADAR not in have]
+
+
 def check_sensors(summary: DatasetSummary, wanted: list[Sensor]) -> None:
     """A clear error for a dataset without radar, or a requested stream it lacks."""
     have = available_sensors(summary)

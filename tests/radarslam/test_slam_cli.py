@@ -136,6 +136,33 @@ def test_radar_only_dataset_runs_without_ground_truth_metrics(tmp_path, capsys):
     assert len(traj) == 4 and np.all(np.isfinite(traj.x))
 
 
+def test_without_sensors_option_a_radar_only_dataset_fuses_what_it_has(tmp_path, capsys):
+    folder = oxford_folder(tmp_path / "oxford", n=3)
+    out = tmp_path / "x"
+    code, _, err = run(capsys, "slam", folder, "--out", out)
+    assert code == 0
+    assert "fusing radar, landmarks; the dataset has no gyro, odometer, gnss" in err
+    assert "sensors:   radar, landmarks " in (out / "summary.txt").read_text()
+    assert len(read_tum(out / "trajectory.tum")) == 3
+
+
+def test_without_sensors_option_a_dataset_without_radar_names_what_it_has(
+    tmp_path, capsys, monkeypatch
+):
+    from radarslam.datasets.base import DatasetSummary, StreamInfo
+    from radarslam.datasets.rosbag import BagDataset
+
+    def summary(self):
+        return DatasetSummary(self.path, "ros2-bag", 1.0, 0.0, [StreamInfo("/imu", "Imu", 5, 5.0)])
+
+    monkeypatch.setattr(BagDataset, "summary", summary)
+    monkeypatch.setattr(BagDataset, "detect", classmethod(lambda cls, path: True))
+    (tmp_path / "bag").mkdir()
+    code, _, err = run(capsys, "slam", tmp_path / "bag", "--out", tmp_path / "x")
+    assert_one_line_error(code, err, "no panoramic radar stream", "/imu")
+    assert not (tmp_path / "x").exists()
+
+
 def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_path, capsys):
     from rerun.chunk import RrdReader
 
