@@ -49,6 +49,24 @@ app = typer.Typer(
 )
 
 
+def _print_version(wanted: bool) -> None:
+    if wanted:
+        from importlib.metadata import version
+
+        typer.echo(f"radarslam {version('radarslam')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_print_version, is_eager=True, help="print the version"),
+    ] = False,
+) -> None:
+    """radarslam: 2D SLAM for ground vehicles with an FMCW radar."""
+
+
 @contextmanager
 def progress_bar(description: str, unit: str | None = None) -> Iterator:
     """A rich progress bar on stderr; yields update(done, total, text="").
@@ -139,8 +157,7 @@ def info(
         Path | None, typer.Option(help="where --plot writes (default ./<name>_quicklook.png)")
     ] = None,
 ) -> None:
-    """Print what a dataset holds: streams, counts, rates, duration, radar geometry, ground
-    truth."""
+    """Print what a dataset holds: streams, rates, duration, radar geometry, ground truth."""
     from radarslam.datasets import open_dataset
     from radarslam.report import format_summary
 
@@ -323,8 +340,11 @@ def dropout(
     force: Annotated[bool, typer.Option(help="discard an earlier sweep in --out")] = False,
     rerun: Annotated[str | None, typer.Option(help=DROPOUT_RERUN_HELP)] = None,
 ) -> None:
-    """Fault-scenario sweep: simulate each scenario and seed once, run every estimator on it,
-    report errors, fault-detection latency and time per mode (report.md, report.json, figures)."""
+    """Fault-scenario sweep: every fault scenario x seed x estimator, with a report.
+
+    Each scenario and seed is simulated once and every estimator runs on it.
+    The report gives errors, fault-detection latency and time per mode (report.md, report.json).
+    """
     from radarslam.dropout import plan_sweep, run_sweep
 
     plan = plan_sweep(
@@ -347,8 +367,11 @@ def demo(
         "radarslam-demo"
     ),
 ) -> None:
-    """The built-in example: simulate 5 minutes of orchard with a GNSS outage, run the supervised
-    SLAM with a Rerun recording, and compare every estimator against the ground truth."""
+    """The built-in example: 5 simulated minutes of orchard with a GNSS outage.
+
+    It runs the supervised SLAM with a Rerun recording.
+    Every estimator is compared against the ground truth.
+    """
     from radarslam.demo import run_demo
 
     with progress_bar("demo", unit="scans") as update:

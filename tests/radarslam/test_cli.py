@@ -148,3 +148,11 @@ def test_demo_runs_end_to_end(tmp_path, capsys, monkeypatch):
         row = next(line for line in lines if line.startswith(estimator))
         assert len(row.split()) == 4  # name, ATE, max, final
     assert "rerun " in out
+
+
+def test_version_prints_the_installed_version_and_runs_nothing(capsys):
+    from importlib.metadata import version
+
+    code, out, err = run(capsys, "--version")
+    assert code == 0 and err == ""
+    assert out.strip() == f"radarslam {version('radarslam')}"
