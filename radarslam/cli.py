@@ -45,7 +45,6 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    help="radarslam: 2D SLAM for ground vehicles with an FMCW radar.",
 )
 
 
