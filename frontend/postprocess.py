@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from scipy.ndimage import median_filter
 
 ONLINE_LAG = 4  # pairs: median window (2) + predictor neighbours (2)
 
@@ -75,11 +74,17 @@ def _rate_changes(values: np.ndarray, threshold: float) -> np.ndarray:
     return out
 
 
+def _median(values: np.ndarray, order: int) -> np.ndarray:
+    from scipy.ndimage import median_filter  # imported here: about 0.4 s, which every CLI call paid
+
+    return median_filter(values, size=order, mode="nearest")
+
+
 def filter_rotation(psi: np.ndarray, p: PostprocessParams) -> np.ndarray:
     if len(psi) < 3:
         return psi.copy()
     thr = p.rotation_threshold
-    median = median_filter(psi, size=p.order, mode="nearest")
+    median = _median(psi, p.order)
     outlier = (np.abs(median - psi) >= thr) & ~_rate_changes(psi, thr)
     phi = np.where(outlier, _neighbour_mean(median), psi)
     predicted = _quadratic_prediction(phi)
@@ -90,7 +95,7 @@ def filter_rotation(psi: np.ndarray, p: PostprocessParams) -> np.ndarray:
 def _filter_outliers(values: np.ndarray, threshold: float, order: int) -> np.ndarray:
     if len(values) < 3:
         return values.copy()
-    median = median_filter(values, size=order, mode="nearest")
+    median = _median(values, order)
     return np.where(np.abs(values - median) >= threshold, _neighbour_mean(median), values)
 
 

@@ -30,7 +30,6 @@ rays (the ring estimate of a 0.17 degree turn in place was 40 % short).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 from scipy import fft as sfft
@@ -45,12 +44,7 @@ from frontend.correlation import (
     phase_correlate_axis,
     refine,
 )
-
-
-class RotationMethod(StrEnum):
-    RADON = "radon"
-    RADON_EXPLICIT = "radon-explicit"
-    FOURIER_MELLIN = "fourier-mellin"
+from frontend.rotation_method import RotationMethod  # callers import it from here too
 
 
 @dataclass(frozen=True)

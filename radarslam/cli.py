@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from frontend.postprocess import Mode
-from frontend.rotation import RotationMethod
+from frontend.rotation_method import RotationMethod
 from radarslam.config import GraphMode, RadarKind, Sensor, SlamConfig
 from radarslam.dropout import DEFAULT_DURATION as DROPOUT_DURATION
 from radarslam.dropout import ESTIMATORS as DROPOUT_ESTIMATORS

@@ -20,7 +20,6 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
-from scipy.signal import get_window
 
 from radarslam.types import FmcwParams, PolarScan, PowerEncoding, Window, wrap_angle
 from sim.faults import Fault, FaultKind, active_mask, active_value
@@ -156,6 +155,8 @@ class RangeKernel:
     OVERSAMPLE = 64
 
     def __init__(self, window: Window, zero_pad: int, n_samples: int = 256, half_width: int = 6):
+        from scipy.signal import get_window  # imported here: about 0.5 s, which every CLI call paid
+
         w = get_window(window.scipy_name, n_samples, fftbins=False)
         n_fft = n_samples * zero_pad * self.OVERSAMPLE
         spectrum = np.abs(np.fft.fft(w, n_fft)) ** 2 / (n_samples * np.sum(w**2))
