@@ -156,3 +156,12 @@ def test_version_prints_the_installed_version_and_runs_nothing(capsys):
     code, out, err = run(capsys, "--version")
     assert code == 0 and err == ""
     assert out.strip() == f"radarslam {version('radarslam')}"
+
+
+def test_the_cli_module_loads_no_heavy_library_before_a_command_needs_it():
+    heavy = "{'numba', 'scipy.signal', 'scipy.ndimage'}"
+    probe = f"import sys, radarslam.cli; print(sorted({heavy} & set(sys.modules)))"
+    loaded = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    )
+    assert loaded.stdout.strip() == "[]"
