@@ -156,6 +156,7 @@ class DeskewingResampler:
         x, y = grid.xy()
         r = np.hypot(x, y).ravel()
         self.inside = (r <= max_range) & (r > 0)  # the centre has no direction: always 0
+        self.pixels = np.flatnonzero(self.inside)  # where the compiled loop writes, in order
         x32 = x.ravel()[self.inside].astype(np.float32)
         y32 = y.ravel()[self.inside].astype(np.float32)
         self.x, self.y = x32, y32
@@ -211,16 +212,14 @@ class DeskewingResampler:
         table = _padded_rows(polar[self.table_rows])
         times = np.append(dt_ray[self.order], dt_ray[self.order[0]])
         slope = np.append(np.diff(times), np.float32(0.0))  # position n reads times[n] exactly
-        sampled = np.empty(len(self.x), np.float32)
+        image = np.zeros(self.grid.n_pixels**2, np.float32)
         vx, vy, w = (np.float32(v) for v in velocity)
         _deskewed_samples(
             self.time_ray, self.time_fraction, times, slope, self.pos0, self.pos_per_vx,
             self.pos_per_vy, self.pos_per_w, self.r0, self.range_per_vx, self.range_per_vy,
             vx, vy, w, np.float32(range_offset), np.float32(range_resolution), table,
-            polar.shape[1], sampled,
+            polar.shape[1], self.pixels, image,
         )  # fmt: skip
-        image = np.zeros(self.grid.n_pixels**2, np.float32)
-        image[self.inside] = sampled
         return image.reshape(self.grid.n_pixels, self.grid.n_pixels)
 
 
@@ -244,10 +243,12 @@ def _padded_rows(rows: np.ndarray) -> np.ndarray:
 @compiled()
 def _deskewed_samples(
     time_ray, time_fraction, times, slope, pos0, pos_per_vx, pos_per_vy, pos_per_w, r0,
-    range_per_vx, range_per_vy, vx, vy, w, range_offset, range_resolution, table, n_bins, out,
+    range_per_vx, range_per_vy, vx, vy, w, range_offset, range_resolution, table, n_bins, pixels,
+    out,
 ):  # fmt: skip
     """Each pixel's (sorted-ray position, range bin) with the motion applied, sampled as
-    map_coordinates(polar, order=1, mode="grid-wrap") would, masked to 0 off the bins.
+    map_coordinates(polar, order=1, mode="grid-wrap") would, masked to 0 off the bins; pixel i
+    (of those inside the range) goes to out[pixels[i]].
 
     One pass in float32, in the order of the numpy expressions it replaced (bit-identical).
     """
@@ -255,7 +256,7 @@ def _deskewed_samples(
     one, last_bin, spare = np.float32(1.0), np.float32(n_bins - 1), np.float32(n_bins)
     flat, row_step = table.ravel(), n_bins + 2
     stride = np.float32(row_step)  # the index is computed in float32, as numpy did
-    for i in range(out.size):
+    for i in range(pixels.size):
         ray = time_ray[i]
         dt = slope[ray] * time_fraction[i] + times[ray]  # np.interp(pos0, 0..n, times)
         pos = (pos_per_vx[i] * vx + pos_per_vy[i] * vy + pos_per_w[i] * w) * dt + pos0[i]
@@ -266,7 +267,7 @@ def _deskewed_samples(
         if pos <= -one or pos >= n_rays:  # grid-wrap into [-1, n): row 0 is the last ray
             pos = np.mod(pos + one, n_rays) - one
         if not pos >= -one:  # NaN (a NaN ray time or velocity): no sample rather than a wild read
-            out[i] = np.nan
+            out[pixels[i]] = np.nan
             continue
         row, col = np.floor(pos), np.floor(f)
         t_row, t_col = pos - row, f - col
@@ -274,4 +275,4 @@ def _deskewed_samples(
         near, far = flat[k], flat[k + row_step]
         near += t_col * (flat[k + 1] - near)
         far += t_col * (flat[k + row_step + 1] - far)
-        out[i] = (far - near) * t_row + near
+        out[pixels[i]] = (far - near) * t_row + near
