@@ -21,6 +21,7 @@ from radarslam.dropout import ESTIMATORS as DROPOUT_ESTIMATORS
 from radarslam.dropout import FAULTS_HELP as DROPOUT_FAULTS_HELP
 from radarslam.dropout import RERUN_HELP as DROPOUT_RERUN_HELP
 from radarslam.errors import ConfigError, RadarSlamError
+from radarslam.output_paths import check_writable
 from radarslam.runtime import keep_freed_memory
 from sim.radar import Fidelity
 from sim.scenarios import ScenarioName
@@ -166,6 +167,7 @@ def info(
         from radarslam.quicklook import quicklook_from_dataset
 
         target = plot_file or Path(f"{path.resolve().name}_quicklook.png")
+        check_writable(target.parent)
         typer.echo(f"quick-look: {quicklook_from_dataset(reader, target)}")
 
 
@@ -373,6 +375,7 @@ def demo(
     """
     from radarslam.demo import run_demo
 
+    check_writable(out)
     with progress_bar("demo", unit="scans") as update:
         lines = run_demo(out, update)
     for line in lines:
@@ -387,6 +390,9 @@ def main(argv: list[str] | None = None) -> None:
         typer.echo(f"radarslam: error: {exc.format_message()}", err=True)
         sys.exit(2)
     except RadarSlamError as exc:
+        typer.echo(f"radarslam: error: {exc}", err=True)
+        sys.exit(2)
+    except OSError as exc:  # what the checks up front cannot foresee: a full disk, a lost mount
         typer.echo(f"radarslam: error: {exc}", err=True)
         sys.exit(2)
     except (KeyboardInterrupt, typer.Abort):

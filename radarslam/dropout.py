@@ -61,6 +61,7 @@ from typing import Any, Protocol
 
 from radarslam.config import SimulationConfig
 from radarslam.errors import ConfigError, RadarSlamError
+from radarslam.output_paths import check_writable
 from sim.faults import Fault, FaultKind, FaultSpecError, parse_faults
 from sim.scenarios import ScenarioName
 
@@ -459,6 +460,7 @@ def _check_out(plan: SweepPlan) -> None:
         raise ConfigError("--resume and --force exclude each other")
     if out.exists() and not out.is_dir():
         raise RadarSlamError(f"{out} exists and is not a folder")
+    check_writable(out)
     if not out.exists() or not any(out.iterdir()):
         return
     if not (plan.resume or plan.force):

@@ -434,6 +434,7 @@ def map_path(out: Path) -> Path:
 def write_observations(out: Path, observations: list[LandmarkObservations]) -> None:
     """Robot-frame trees per scan; written to a temporary name, then renamed."""
     tmp = out.with_name(out.name + ".partial")
+    out.parent.mkdir(parents=True, exist_ok=True)
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["scan", "t", "bearing", "range", "x", "y", "sigma_bearing", "sigma_range"])

@@ -20,6 +20,7 @@ import yaml
 from radarslam.config import RadarKind, SimulationConfig
 from radarslam.datasets.rosbag import SCENARIO_FILE, BagWriter
 from radarslam.errors import ConfigError, RadarSlamError
+from radarslam.output_paths import check_writable
 from radarslam.types import PolarScan, Record, SceneTruth
 from sim import radar as radar_sim
 from sim import sensors
@@ -67,8 +68,10 @@ def faults_of(cfg: SimulationConfig) -> list[Fault]:
 
 
 def check_output(out: Path, force: bool) -> None:
+    """Before any work: an earlier output is kept unless forced, and the output can be written."""
     if out.exists() and not force:
         raise RadarSlamError(f"{out} exists (use --force to replace it)")
+    check_writable(out.parent)
 
 
 def validate(cfg: SimulationConfig, out: Path, force: bool) -> None:

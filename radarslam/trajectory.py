@@ -55,6 +55,7 @@ def compose(relative: np.ndarray, t: np.ndarray, start=(0.0, 0.0, 0.0)) -> Traje
 def write_tum(path: Path, traj: Trajectory2D) -> None:
     """Written under a temporary name and renamed, so a partial file never looks complete."""
     tmp = path.with_name(f".{path.name}.partial")
+    path.parent.mkdir(parents=True, exist_ok=True)
     with open(tmp, "w") as f:
         for t, x, y, yaw in zip(traj.t, traj.x, traj.y, traj.yaw, strict=True):
             f.write(

@@ -51,6 +51,30 @@ def test_odometry_refuses_to_overwrite_and_bad_inputs(exp2_bag, tmp_path, capsys
     assert_one_line_error(code, err, "sift")
 
 
+def test_odometry_makes_the_folders_of_its_output(exp2_bag, tmp_path, capsys):
+    est = tmp_path / "results" / "run1" / "est.tum"
+    code, _, _ = run(capsys, "odometry", exp2_bag, "--out", est)
+    assert code == 0 and len(read_tum(est)) == 14
+
+
+@pytest.mark.parametrize("command", ["odometry", "landmarks", "slam"])
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(
+    exp2_bag, tmp_path, capsys, monkeypatch, command
+):
+    import radarslam.odometry as odometry_module
+    import radarslam.slam as slam_module
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(odometry_module.RadarOdometry, "process", must_not_run)
+    monkeypatch.setattr(slam_module.SlamRun, "push", must_not_run)
+    (tmp_path / "file").write_text("in the way")
+    code, _, err = run(capsys, command, exp2_bag, "--out", tmp_path / "file" / "out")
+    assert_one_line_error(code, err, "is not a folder")
+    assert (tmp_path / "file").read_text() == "in the way"
+
+
 def test_evaluate_rejects_bad_trajectories(exp2_bag, tmp_path, capsys):
     bad = tmp_path / "bad.tum"
     bad.write_text("0 1 2 3\n")
