@@ -229,8 +229,10 @@ def landmarks(
 @contextmanager
 def rerun_sink(target: str | None, name: str, image_every: int = 1) -> Iterator:
     """The `--rerun` sink (a do-nothing one without the option); closed when the block ends."""
-    from viz.rerun_log import make_sink
+    from viz.rerun_log import RRD_SUFFIX, make_sink
 
+    if target is not None and target.endswith(RRD_SUFFIX):
+        check_writable(Path(target).parent)
     try:
         sink = make_sink(target, recording_name=name, image_every=image_every)
     except ValueError as exc:

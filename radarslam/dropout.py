@@ -355,6 +355,7 @@ def parse_rerun(text: str | None) -> str | None:
             f"--rerun: '{text}' must name each run: give a folder, or a FILE.rrd template with "
             "{scenario} and {seed} and no other field"
         )
+    check_writable(Path(template).parent)
     return template
 
 

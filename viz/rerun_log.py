@@ -492,6 +492,7 @@ class RerunSink:
         complete-looking file."""
         self._final = Path(path)
         self._partial = self._final.with_name(f".{self._final.name}.partial")
+        self._final.parent.mkdir(parents=True, exist_ok=True)
         self.recording.save(self._partial, default_blueprint=default_blueprint())
 
     def spawn(self) -> None:

@@ -51,10 +51,19 @@ def test_odometry_refuses_to_overwrite_and_bad_inputs(exp2_bag, tmp_path, capsys
     assert_one_line_error(code, err, "sift")
 
 
-def test_odometry_makes_the_folders_of_its_output(exp2_bag, tmp_path, capsys):
-    est = tmp_path / "results" / "run1" / "est.tum"
-    code, _, _ = run(capsys, "odometry", exp2_bag, "--out", est)
+def test_odometry_makes_the_folders_of_its_output_and_recording(exp2_bag, tmp_path, capsys):
+    est, rrd = tmp_path / "results" / "run1" / "est.tum", tmp_path / "rec" / "new" / "odo.rrd"
+    code, _, _ = run(capsys, "odometry", exp2_bag, "--out", est, "--rerun", rrd)
     assert code == 0 and len(read_tum(est)) == 14
+    assert rrd.stat().st_size > 0
+
+
+def test_a_recording_that_cannot_be_written_is_refused(exp2_bag, tmp_path, capsys):
+    (tmp_path / "file").write_text("in the way")
+    rrd = tmp_path / "file" / "odo.rrd"
+    code, _, err = run(capsys, "odometry", exp2_bag, "--out", tmp_path / "x.tum", "--rerun", rrd)
+    assert_one_line_error(code, err, "is not a folder")
+    assert not (tmp_path / "x.tum").exists()
 
 
 @pytest.mark.parametrize("command", ["odometry", "landmarks", "slam"])
