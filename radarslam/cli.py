@@ -266,6 +266,18 @@ def _default_sensors(summary: DatasetSummary) -> list[Sensor]:
     return chosen
 
 
+def _phaser_note(summary: DatasetSummary, cfg: SlamConfig) -> None:
+    from radarslam.slam import check_sensors, phaser_only
+
+    check_sensors(summary, cfg.sensors)  # (run_slam checks again) an error goes before the note
+    if phaser_only(summary) and cfg.supervised:
+        typer.echo(
+            "radarslam: a phased-array radar gives trees at its stops, not odometry: keyframes "
+            "are its stops, and the graph runs without the EKF supervisor",
+            err=True,
+        )
+
+
 @app.command()
 def slam(
     path: Annotated[Path, typer.Argument(help="any supported dataset with panoramic scans")],
@@ -293,6 +305,7 @@ def slam(
     check_output(out, force)
     summary = open_dataset(path).summary()
     cfg = SlamConfig(sensors=chosen or _default_sensors(summary), mode=mode)
+    _phaser_note(summary, cfg)
     with (
         rerun_sink(rerun, f"slam {path.name}", rerun_every) as sink,
         progress_bar("slam", unit="scans") as update,

@@ -34,14 +34,19 @@ class SlamLogger:
         self.loops_logged = 0
 
     def after_scan(self, run, scan: PolarScan) -> None:  # run: radarslam.slam.SlamRun
+        self.after_keyframe(run, scan.t, scan)
+
+    def after_keyframe(self, run, t: float, scan: PolarScan | None = None) -> None:
+        """What keyframe `run.scans - 1` (at time t) changed; with its panoramic scan, if any."""
         k = run.scans - 1
-        self._fault_events(k, until=scan.t)
-        self.sink.set_time(scan=k, sensor_time=scan.t)
+        self._fault_events(k, until=t)
+        self.sink.set_time(scan=k, sensor_time=t)
         self.poses(run)
-        truth = run.truth.at(scan.t)
+        truth = run.truth.at(t)
         if truth is not None:
             self.sink.log_ground_truth(*truth)
-        self._radar(run, scan, k)
+        if scan is not None:
+            self._radar(run, scan, k)
         self._trees(run)
         self._loops(run)
         self.health(run)

@@ -159,8 +159,48 @@ def test_without_sensors_option_a_dataset_without_radar_names_what_it_has(
     monkeypatch.setattr(BagDataset, "detect", classmethod(lambda cls, path: True))
     (tmp_path / "bag").mkdir()
     code, _, err = run(capsys, "slam", tmp_path / "bag", "--out", tmp_path / "x")
-    assert_one_line_error(code, err, "no panoramic radar stream", "/imu")
+    assert_one_line_error(code, err, "no panoramic or phased-array radar stream", "/imu")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.fixture(scope="module")
+def phaser_bag(tmp_path_factory):
+    from radarslam.config import RadarKind, RadarOptions
+
+    out = tmp_path_factory.mktemp("slam") / "phaser"
+    radar = RadarOptions(kind=RadarKind.PHASER)
+    simulate(SimulationConfig(scenario=ScenarioName.ORCHARD, duration=200.0, radar=radar), out)
+    return out
+
+
+def test_the_phased_array_radar_makes_a_keyframe_of_each_stop_with_its_trees(
+    phaser_bag, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    code, _, err = run(capsys, "slam", phaser_bag, "--out", out, "--rerun", tmp_path / "p.rrd")
+    assert code == 0
+    assert "fusing landmarks, gyro, odometer, gnss" in err and "without the EKF supervisor" in err
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == 6  # 6 stops of 39 sweeps in 200 s
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["association_precision"] >= 0.9 and metrics["map_rmse"] < 0.25
+    assert "supervised: false" in (out / "config.yaml").read_text()
+    assert entity_rows(tmp_path / "p.rrd")["/world/vehicle"] == 6
+
+
+def test_the_phased_array_radar_without_gnss_maps_trees_from_its_stops(
+    phaser_bag, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    code, _, _ = run(
+        capsys, "slam", phaser_bag, "--out", out, "--sensors", "landmarks,gyro,odometer"
+    )
+    assert code == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ate_rmse"] < 0.15 and metrics["map_rmse"] < 0.15
+    assert len((out / "landmarks.csv").read_text().splitlines()) - 1 >= 5
+    code, _, err = run(capsys, "slam", phaser_bag, "--out", tmp_path / "x", "--sensors", "radar")
+    assert_one_line_error(code, err, "radar", "gives trees, not odometry")
 
 
 def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_path, capsys):
