@@ -7,9 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from frontend.fmcw import beat_to_power
+from frontend.phaser import FusedScan, fuse_sweeps, xy_map
 from frontend.ppi import CartesianGrid, PolarToCartesian
 from radarslam.datasets.base import DatasetReader
-from radarslam.types import GroundTruthPose, PolarScan, SceneTruth
+from radarslam.landmarks import PHASER_LEVER_ARM, PHASER_MAP_EXTENT, PHASER_MAP_RESOLUTION
+from radarslam.types import GroundTruthPose, PhaserSweep, PolarScan, SceneTruth
 from viz.quicklook import QuickLookData, save_quicklook
 
 PPI_PIXELS = 501
@@ -66,11 +68,33 @@ def quicklook_data(
     )
 
 
+def phaser_quicklook_data(
+    title: str, truth: SceneTruth | None, trajectory: np.ndarray, fused: FusedScan, pose=None
+) -> QuickLookData:
+    """The same figure for the phased-array radar: one stop's fused sweeps (dB below their
+    peak) against global azimuth, and their XY map in the robot frame."""
+    data = quicklook_data(title, truth, trajectory, None, pose)
+    peak = max(float(fused.intensity.max()), 1e-12)
+    grid = xy_map(fused, PHASER_LEVER_ARM, PHASER_MAP_RESOLUTION, PHASER_MAP_EXTENT)
+    xy = grid.image.T[::-1, ::-1]  # rows +x (forward) down to -x, columns +y (left) to -y
+    data.polar_db = 20 * np.log10(np.maximum(fused.intensity, 1e-6 * peak) / peak)
+    data.azimuths = fused.azimuth
+    data.max_range = float(fused.ranges[-1] + fused.range_resolution)
+    data.ppi_db = 20 * np.log10(np.maximum(xy, 1e-6 * peak) / peak)
+    data.ppi_extent = PHASER_MAP_EXTENT[1]
+    data.scan_label = f"phased-array stop {fused.robot_pose_id}, fused sweeps"
+    return data
+
+
 def quicklook_from_dataset(reader: DatasetReader, out: Path) -> Path:
-    """One pass over the dataset: ground truth, the scene and the middle panoramic scan."""
+    """One pass over the dataset: ground truth, the scene and the middle panoramic scan (or the
+    phased-array radar's stop in the middle of its sweeps)."""
     summary = reader.summary()
     n_scans = next((s.count for s in summary.streams if s.name == "/radar/polar"), 0)
+    n_sweeps = next((s.count for s in summary.streams if s.name == "/radar/phaser"), 0)
     truth, poses, scan, k = None, [], None, 0
+    sweeps: dict[int, list[PhaserSweep]] = {}
+    middle_stop: int | None = None
     for record in reader.records():
         if isinstance(record, SceneTruth):
             truth = record
@@ -80,10 +104,18 @@ def quicklook_from_dataset(reader: DatasetReader, out: Path) -> Path:
             k += 1
             if k == max(1, n_scans // 2):
                 scan = record
+        elif isinstance(record, PhaserSweep) and middle_stop in (None, record.robot_pose_id):
+            sweeps.setdefault(record.robot_pose_id, []).append(record)
+            if sum(map(len, sweeps.values())) >= max(1, n_sweeps // 2):
+                middle_stop = record.robot_pose_id
     traj = np.array(poses).reshape(-1, 4)
+    fused = fuse_sweeps(sweeps[middle_stop]) if scan is None and middle_stop is not None else None
+    t = scan.t if scan is not None else fused.t if fused is not None else None
     pose = None
-    if scan is not None and len(traj):
+    if t is not None and len(traj):
         traj[:, 3] = np.unwrap(traj[:, 3])
-        pose = tuple(float(np.interp(scan.t, traj[:, 0], traj[:, i])) for i in (1, 2, 3))
-    data = quicklook_data(str(reader.path.name), truth, traj[:, 1:3], scan, pose)
-    return save_quicklook(data, out)
+        pose = tuple(float(np.interp(t, traj[:, 0], traj[:, i])) for i in (1, 2, 3))
+    name = str(reader.path.name)
+    if fused is not None:
+        return save_quicklook(phaser_quicklook_data(name, truth, traj[:, 1:3], fused, pose), out)
+    return save_quicklook(quicklook_data(name, truth, traj[:, 1:3], scan, pose), out)

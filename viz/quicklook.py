@@ -21,6 +21,7 @@ class QuickLookData:
     max_range: float
     ppi_db: np.ndarray | None
     ppi_extent: float  # half-width of the PPI image, m
+    scan_label: str = "polar scan"  # what the two lower panels show
 
 
 KIND_COLOURS = {"trunk": "tab:green", "pole": "tab:gray", "rock": "tab:brown"}
@@ -116,7 +117,7 @@ def _polar(ax, data: QuickLookData) -> None:
     )
     ax.set_xlabel("range [m]")
     ax.set_ylabel("azimuth [deg, CCW from forward]")
-    ax.set_title("polar scan [dB]")
+    ax.set_title(f"{data.scan_label} [dB]")
     ax.figure.colorbar(im, ax=ax, shrink=0.8)
 
 
@@ -128,5 +129,5 @@ def _ppi(ax, data: QuickLookData) -> None:
     im = ax.imshow(data.ppi_db, cmap="inferno", extent=(e, -e, -e, e))
     ax.set_xlabel("y left [m] (sensor frame)")
     ax.set_ylabel("x forward [m]")
-    ax.set_title("Cartesian PPI [dB]")
+    ax.set_title("Cartesian PPI [dB]" if data.scan_label == "polar scan" else "XY map [dB]")
     ax.figure.colorbar(im, ax=ax, shrink=0.8)

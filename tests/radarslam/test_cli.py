@@ -64,6 +64,26 @@ def test_simulate_with_plot_writes_a_quicklook(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 50_000
 
 
+def test_the_quicklook_of_a_phased_array_bag_shows_a_stop_and_its_xy_map(tmp_path, monkeypatch):
+    import radarslam.quicklook as quicklook
+    from radarslam.config import RadarKind, RadarOptions, SimulationConfig
+    from radarslam.datasets import open_dataset
+    from radarslam.simulation import simulate
+    from sim.scenarios import ScenarioName
+
+    bag = tmp_path / "phaser"
+    radar = RadarOptions(kind=RadarKind.PHASER)
+    simulate(SimulationConfig(scenario=ScenarioName.ORCHARD, duration=30.0, radar=radar), bag)
+    shown = []
+    monkeypatch.setattr(quicklook, "save_quicklook", lambda data, out: shown.append(data) or out)
+    quicklook.quicklook_from_dataset(open_dataset(bag), tmp_path / "q.png")
+    (data,) = shown
+    assert data.scan_label == "phased-array stop 0, fused sweeps"
+    assert data.polar_db.shape[0] == len(data.azimuths) == 341  # global angles -170..170 deg
+    assert data.polar_db.max() == 0.0  # dB below the stop's peak
+    assert data.ppi_db.shape == (260, 260) and data.scan_pose is not None
+
+
 def test_info_plot(tmp_path, small_bag, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, _out, _ = run(capsys, "info", small_bag, "--plot")
