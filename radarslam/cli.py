@@ -237,6 +237,9 @@ def rerun_sink(target: str | None, name: str, image_every: int = 1) -> Iterator:
         sink = make_sink(target, recording_name=name, image_every=image_every)
     except ValueError as exc:
         raise ConfigError(f"--rerun: {exc}") from None
+    except RuntimeError as exc:  # no viewer to spawn
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"--rerun {target}: {first} (--rerun FILE.rrd needs no viewer)") from None
     with sink:
         yield sink
 

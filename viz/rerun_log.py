@@ -24,6 +24,8 @@ points: a finished piece is logged once under `{path}/{k:05d}` and the open piec
 
 from __future__ import annotations
 
+import math
+import os
 import re
 import sys
 from dataclasses import dataclass, field
@@ -126,6 +128,9 @@ TEXT_LOG_LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
 SPAWN = "spawn"
 SERVE = "serve"
 RRD_SUFFIX = ".rrd"
+# s a viewer or a served connection gets to take the last data at the end: a viewer that died
+# (no display) would otherwise hold the finished run forever.
+NETWORK_FLUSH_S = 10.0
 
 
 class Sink(Protocol):
@@ -496,8 +501,21 @@ class RerunSink:
         self.recording.save(self._partial, default_blueprint=default_blueprint())
 
     def spawn(self) -> None:
-        """Start a Rerun viewer process and stream to it."""
-        self.recording.spawn(default_blueprint=default_blueprint())
+        """Start a Rerun viewer process and stream to it: the viewer that came with rerun-sdk
+        (beside this Python, which need not be on PATH: a venv that is not activated), else the
+        `rerun` on PATH. RuntimeError when there is none."""
+        from rerun.sinks import spawn
+
+        if sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            raise RuntimeError("no display to open a viewer on (DISPLAY and WAYLAND_DISPLAY unset)")
+        beside = Path(sys.executable).with_name("rerun")
+        spawn(
+            executable_path=str(beside) if beside.is_file() else None,
+            default_blueprint=default_blueprint(),
+            recording=self.recording,
+        )
 
     def serve(self, grpc_port: int | None = None) -> str:
         """Serve the recording over gRPC (for a headless robot); return the URL to connect to."""
@@ -511,7 +529,10 @@ class RerunSink:
         self._finish(rename=True)
 
     def _finish(self, rename: bool) -> None:
-        self.recording.flush()
+        try:
+            self.recording.flush(timeout_sec=math.inf if self._final else NETWORK_FLUSH_S)
+        except RuntimeError as exc:
+            print(f"rerun: the viewer did not take the last data ({exc})", file=sys.stderr)
         self.recording.disconnect()
         if rename and self._partial is not None and self._final is not None:
             self._partial.replace(self._final)

@@ -1,6 +1,7 @@
 """`radarslam slam` end to end on a short simulated orchard, and its bad-input handling."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -227,4 +228,15 @@ def test_rerun_recording_has_one_vehicle_pose_per_output_pose(orchard_bag, tmp_p
 def test_bad_rerun_target(orchard_bag, tmp_path, capsys):
     code, _, err = run(capsys, "slam", orchard_bag, "--out", tmp_path / "x", "--rerun", "x.txt")
     assert_one_line_error(code, err, "--rerun", ".rrd")
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the display check is Linux's")
+def test_spawning_a_viewer_without_a_display_is_one_line_before_any_work(
+    orchard_bag, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, _, err = run(capsys, "slam", orchard_bag, "--out", tmp_path / "x", "--rerun", "spawn")
+    assert_one_line_error(code, err, "--rerun spawn", "no display", "FILE.rrd")
     assert not (tmp_path / "x").exists()

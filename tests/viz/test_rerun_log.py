@@ -261,10 +261,21 @@ def test_make_sink_rejects_unknown_targets() -> None:
 def test_make_sink_spawn_and_serve(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    import sys
+
     import rerun as rr
+    import rerun.sinks
 
     calls: list[str] = []
-    monkeypatch.setattr(rr.RecordingStream, "spawn", lambda self, **kw: calls.append("spawn"))
+    monkeypatch.setenv("DISPLAY", ":0")
+
+    def fake_spawn(**kw: object) -> None:
+        calls.append("spawn")
+        # The viewer rerun-sdk installed beside this Python: found even when it is not on PATH.
+        beside = Path(sys.executable).with_name("rerun")
+        assert kw["executable_path"] == (str(beside) if beside.is_file() else None)
+
+    monkeypatch.setattr(rerun.sinks, "spawn", fake_spawn)
 
     def fake_serve(self: object, **kw: object) -> str:
         calls.append(f"serve:{kw['grpc_port']}")
