@@ -59,12 +59,6 @@ class AssociationParams:
     max_search_radius: float = 15.0  # m: caps the kd-tree search when the pose is very uncertain
     confirm_sightings: int = 3  # sightings that turn a tentative track into a landmark ...
     confirm_window: int = 5  # ... within this many consecutive keyframes
-    # Gate a tentative track's next sighting on the motion noise since its last one (the
-    # `gained_cov` of each `associate` call, summed) rather than on both keyframes' whole pose
-    # covariance. That sum lets a sighting of the next tree in a row pass when the tree itself
-    # goes unseen, with keyframes far apart (a phased-array radar's stops) and an absolute pose
-    # uncertainty of metres. See `radarslam.slam.resolved`.
-    relative_tracking: bool = False
 
 
 @dataclass(frozen=True)
@@ -403,7 +397,6 @@ class _Tentative:
     information: np.ndarray
     information_xy: np.ndarray
     sightings: list[tuple[int, int]]
-    gained: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # since last sighting
 
     @classmethod
     def start(cls, keyframe: int, index: int, xy: np.ndarray, cov: np.ndarray) -> _Tentative:
@@ -425,7 +418,6 @@ class _Tentative:
         self.information = self.information + info
         self.information_xy = self.information_xy + info @ xy
         self.sightings.append((keyframe, index))
-        self.gained = np.zeros((3, 3))
 
 
 class DataAssociator:
@@ -450,19 +442,12 @@ class DataAssociator:
         pose_cov: np.ndarray,
         landmarks: LandmarkMap,
         obs: LandmarkObservations,
-        gained_cov: np.ndarray | None = None,
     ) -> AssociationResult:
-        """Matches (observation index, landmark id) and landmarks confirmed at this keyframe.
-
-        `gained_cov`: the motion noise since the previous call (relative tracking needs it)."""
+        """Matches (observation index, landmark id) and landmarks confirmed at this keyframe."""
         pose, pose_cov = np.asarray(pose, float), np.asarray(pose_cov, float)
         placed = place_observations(pose, obs)
         result, gated = self._match(placed, pose_cov, landmarks)
         free = np.setdiff1d(np.arange(len(obs)), gated)
-        if self.params.relative_tracking:
-            assert gained_cov is not None, "relative tracking needs the motion noise"
-            for t in self._tentatives:
-                t.gained = t.gained + gained_cov
         result.new_landmarks = self._track(keyframe, placed, pose_cov, free)
         return result
 
@@ -506,11 +491,9 @@ class DataAssociator:
         """Feed observations no landmark explains into tentative tracks; return confirmed ones."""
         window = self.params.confirm_window
         self._tentatives = [t for t in self._tentatives if keyframe - t.sightings[0][0] < window]
-        relative = self.params.relative_tracking
-        xy = placed.xy
-        cov = placed.measurement_cov if relative else placed.covariance(pose_cov)
+        xy, cov = placed.xy, placed.covariance(pose_cov)
         unclaimed = set(free.tolist())
-        for t_index, o in self._tentative_pairs(placed, cov, free):
+        for t_index, o in self._tentative_pairs(xy, cov, free):
             self._tentatives[t_index].add(keyframe, o, xy[o], cov[o])
             unclaimed.discard(o)
         for o in sorted(unclaimed):
@@ -518,20 +501,15 @@ class DataAssociator:
         return self._confirm()
 
     def _tentative_pairs(
-        self, placed: PlacedObservations, cov: np.ndarray, free: np.ndarray
+        self, xy: np.ndarray, cov: np.ndarray, free: np.ndarray
     ) -> list[tuple[int, int]]:
         """One-to-one (tentative, observation) pairs inside the gate, nearest first."""
         if not self._tentatives or len(free) == 0:
             return []
-        xy = placed.xy
         t_xy = np.array([t.xy for t in self._tentatives])
         t_cov = np.array([t.covariance for t in self._tentatives])
         d = xy[free][None, :, :] - t_xy[:, None, :]
         s = cov[free][None, :, :, :] + t_cov[:, None, :, :]
-        if self.params.relative_tracking:
-            h = placed.h_pose[free]
-            gained = np.array([t.gained for t in self._tentatives])
-            s = s + np.einsum("nij,tjk,nlk->tnil", h, gained, h)
         d2 = np.einsum("tni,tni->tn", d, np.linalg.solve(s, d[..., None])[..., 0])
         pairs: list[tuple[int, int]] = []
         used_t: set[int] = set()

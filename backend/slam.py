@@ -170,7 +170,6 @@ class RadarSlam:
         self._raw_pairs: dict[tuple[float, float], RelativePose] = {}  # as the front-end made them
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
-        self._motion_noise_since_trees = np.zeros((3, 3))  # for relative tree tracking
         # By landmark id (ids count up from 0): sightings, and the position as last refreshed
         # for the association.
         self._landmark_sightings = np.zeros(0, dtype=int)
@@ -300,7 +299,6 @@ class RadarSlam:
         else:
             self._add_motion_factors(prev, kf)
         pose_cov = self._predicted_covariance(kf)
-        self._motion_noise_since_trees += self._step_covariance(kf)
         self._add_gnss_factors(kf, guess, pose_cov)
         if self.p.use_landmarks and kf.trees is not None and len(kf.trees):
             self._add_trees(kf, guess, pose_cov)
@@ -564,8 +562,7 @@ class RadarSlam:
         assert kf.trees is not None
         kf.trees = nearest(kf.trees, self.p.max_trees)
         nearby = self._landmark_map(guess)
-        gained, self._motion_noise_since_trees = self._motion_noise_since_trees, np.zeros((3, 3))
-        result = self.associator.associate(kf.index, guess, pose_cov, nearby, kf.trees, gained)
+        result = self.associator.associate(kf.index, guess, pose_cov, nearby, kf.trees)
         for obs, landmark in result.matches:
             self._add_tree_factor(kf, obs, landmark)
         for new in result.new_landmarks:
@@ -647,15 +644,10 @@ class RadarSlam:
         last = self.estimates[-1].covariance if self.estimates else np.full((3, 3), np.nan)
         if not np.all(np.isfinite(last)):
             last = np.diag(BATCH_POSE_VARIANCES)
-        return last + self._step_covariance(kf)
-
-    @staticmethod
-    def _step_covariance(kf: Keyframe) -> np.ndarray:
-        """The motion noise from the previous keyframe, as the prediction assumes it."""
         radar = kf.radar
         if radar is not None and radar.valid:
-            return radar.covariance
-        return np.diag(np.square(WEAK_MOTION_SIGMAS))
+            return last + radar.covariance
+        return last + np.diag(np.square(WEAK_MOTION_SIGMAS))
 
     def _landmark_map(self, guess: np.ndarray) -> LandmarkMap:
         """Trees within LANDMARK_RADIUS of the vehicle, at their current estimates."""

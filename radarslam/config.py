@@ -78,9 +78,6 @@ class AssociationConfig(BaseModel):
     gate_probability: float = Field(default=0.99, gt=0.0, lt=1.0)
     confirm_sightings: int = Field(default=3, ge=1)
     confirm_window: int = Field(default=5, ge=1)
-    # Gate a tentative tree on the pose uncertainty gained since its last sighting (on for the
-    # phased-array radar, whose keyframes are far apart; see backend.association).
-    relative_tracking: bool = False
     landmark_sigma: float = Field(default=0.15, gt=0.0, description="m, of a mapped tree")
 
 

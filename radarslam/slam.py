@@ -117,19 +117,15 @@ def resolved(cfg: SlamConfig, summary: DatasetSummary) -> SlamConfig:
     vehicle stands:
     - no supervisor: it judges the radar by its scan rate and hands the pose to the EKF in its
       silences, and this radar would look silent all the way;
-    - a tree becomes a landmark on its second sighting (3 made no landmark at all on simulated
-      orchard rows), gated on the motion noise between the two stops (`relative_tracking`: the
-      whole pose covariance paired a tree with its neighbour in the row when the tree went
-      unseen; 91 -> 97 % of associations right, and without GNSS an ATE of 0.41 -> 0.13 m on a
-      10-minute row), unless the configuration sets either (see the README).
+    - a tree becomes a landmark on its second sighting, unless the configuration says otherwise
+      (3 sightings made no landmark at all on simulated orchard rows; 2 mapped 10 and 40 trees,
+      with 100 and 91 % of the associations right: see the README).
     """
     if not phaser_only(summary):
         return cfg
-    phaser = {"confirm_sightings": PHASER_CONFIRM_SIGHTINGS, "relative_tracking": True}
-    chosen = cfg.association.model_fields_set
-    association = cfg.association.model_copy(
-        update={k: v for k, v in phaser.items() if k not in chosen}
-    )
+    association = cfg.association
+    if "confirm_sightings" not in association.model_fields_set:
+        association = association.model_copy(update={"confirm_sightings": PHASER_CONFIRM_SIGHTINGS})
     return cfg.model_copy(update={"supervised": False, "association": association})
 
 
@@ -156,7 +152,6 @@ def backend_params(cfg: SlamConfig) -> BackendParams:
             gate_probability=cfg.association.gate_probability,
             confirm_sightings=cfg.association.confirm_sightings,
             confirm_window=cfg.association.confirm_window,
-            relative_tracking=cfg.association.relative_tracking,
         ),
     )
 

@@ -216,37 +216,6 @@ def test_tentatives_expire_and_inconsistent_sightings_never_confirm():
         assert result.new_landmarks == []
 
 
-def test_relative_tracking_keeps_the_next_tree_of_a_row_apart_when_its_neighbour_goes_unseen():
-    """Two stops 5 m apart with a pose known to metres in the world but to centimetres from one
-    stop to the next: the first sees tree A, the second only B, 2 m further along the row."""
-    trees = TRUE_POSE[:2] + np.array([[3.0, -2.0], [5.0, -2.0]])
-    second = TRUE_POSE + np.array([5.0, 0.0, 0.0])
-    vague = np.diag([1.5**2, 1.5**2, 0.05**2])  # absolute: GNSS-less drift after minutes
-    step = np.diag([0.05**2, 0.05**2, 0.005**2])  # stop to stop: wheels and gyro
-    stops = [(TRUE_POSE, observe(trees[:1], seed=0)[0]), (second, observe(trees[1:], second, 1)[0])]
-
-    def landmarks_made(relative: bool) -> list:
-        params = AssociationParams(confirm_sightings=2, relative_tracking=relative)
-        associator = DataAssociator(params)
-        made = []
-        for k, (pose, obs) in enumerate(stops):
-            result = associator.associate(k, pose, vague, LandmarkMap.empty(), obs, step)
-            made += result.new_landmarks
-        return made
-
-    (wrong,) = landmarks_made(relative=False)  # A and B fused into one tree between them
-    np.testing.assert_allclose(wrong.xy, trees.mean(axis=0), atol=0.3)
-    assert landmarks_made(relative=True) == []  # two tentative trees, each waiting for its twin
-
-
-def test_relative_tracking_needs_the_motion_noise():
-    associator = DataAssociator(AssociationParams(relative_tracking=True))
-    with pytest.raises(AssertionError, match="motion noise"):
-        associator.associate(
-            0, TRUE_POSE, TIGHT_POSE_COV, LandmarkMap.empty(), observe(orchard())[0]
-        )
-
-
 def test_observations_near_a_landmark_do_not_start_tracks():
     trees = orchard()
     obs, _ = observe(trees)
