@@ -11,11 +11,13 @@ another counts for itself): bag reading, radar front-end, tree landmarks, loop c
 graph, EKF, health monitor, supervisor, output files, and the rest of the pipeline. The timers
 wrap the stages' public methods: about 0.4 us per call, a million calls in a 10-minute run.
 
-    python benchmarks/slam.py [--minutes M] [--radar k2pi|navtech|all]
+    python benchmarks/slam.py [--minutes M] [--radar k2pi|navtech|phaser|all]
                               [--scenario orchard|urban|all] [--combinations "radar only,all"]
                               [--no-multipath] [--cpu]
 
 `--combinations` picks rows by name (Navtech runs are long: a 10-minute bag holds 2400 scans).
+`--radar phaser` (not in `all`) runs the phased-array radar, whose stops give trees but no
+odometry: its rows are the combinations without radar odometry.
 `--cpu` times stages and runs in process CPU time instead of wall time: on a shared machine the
 wall clock also counts the time other processes hold the core (the timers then cost about 1 us
 a call, not 0.4).
@@ -66,6 +68,12 @@ COMBINATIONS = {
     "+ landmarks": [RADAR, GYRO, ODOMETER, Sensor.LANDMARKS],
     "+ GNSS (no landmarks)": [RADAR, GYRO, ODOMETER, Sensor.GNSS],
     "all": list(Sensor),
+}
+PHASER_COMBINATIONS = {
+    "gyro+odometer": [GYRO, ODOMETER],
+    "+ landmarks": [GYRO, ODOMETER, Sensor.LANDMARKS],
+    "+ GNSS (no landmarks)": [GYRO, ODOMETER, Sensor.GNSS],
+    "all": [Sensor.LANDMARKS, GYRO, ODOMETER, Sensor.GNSS],
 }
 CONSUMER_GNSS = GnssParams(rate_hz=1.0, noise_sigma=2.0, multipath_events_per_min=0.0)
 # 30 m jumps lasting 4 s, 0.75 per minute: about 5 % of the fixes.
@@ -216,8 +224,9 @@ def table(
         print(f"  {'sensors':24s} {'ATE m':>7s} {'smooth':>7s} {'KITTI %':>8s} {'deg/100m':>9s} "
               f"{'map m':>7s} {'assoc':>7s} {'scans/s':>8s} {'x real time':>11s}")  # fmt: skip
         ate = {}
+        rows = rows_for(radar)
         for name in combinations:
-            m, seconds, scans = run(bag, COMBINATIONS[name], folder)
+            m, seconds, scans = run(bag, rows[name], folder)
             ate[name] = m.get("ate_rmse")
             print(
                 f"  {name:24s} {fmt(m.get('ate_rmse'), '7.3f')} "
@@ -230,7 +239,7 @@ def table(
         if not multipath or "all" not in ate:
             return
         jumpy = simulated(folder, scenario, radar, minutes, MULTIPATH_GNSS)
-        m, _, _ = run(jumpy, COMBINATIONS["all"], folder)
+        m, _, _ = run(jumpy, rows["all"], folder)
         clean = ate["all"]
         if clean and m.get("ate_rmse") is not None:
             rise = 100 * (m["ate_rmse"] / clean - 1)
@@ -239,26 +248,29 @@ def table(
             )
 
 
+def rows_for(radar: RadarKind) -> dict[str, list[Sensor]]:
+    return PHASER_COMBINATIONS if radar is RadarKind.PHASER else COMBINATIONS
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
-    parser.add_argument("--radar", default="all", choices=["all", "k2pi", "navtech"])
+    parser.add_argument("--radar", default="all", choices=["all", "k2pi", "navtech", "phaser"])
     parser.add_argument("--scenario", default="all", choices=["all", "orchard", "urban"])
-    parser.add_argument(
-        "--combinations", default=",".join(COMBINATIONS), help="rows, by name, comma-separated"
-    )
+    parser.add_argument("--combinations", help="rows, by name, comma-separated (default: all)")
     parser.add_argument("--no-multipath", action="store_true", help="skip the multipath run")
     parser.add_argument("--cpu", action="store_true", help="time in process CPU time, not wall")
     args = parser.parse_args()
     keep_freed_memory()  # as the CLI does
-    combinations = [c.strip() for c in args.combinations.split(",")]
-    unknown = [c for c in combinations if c not in COMBINATIONS]
+    radars = [RadarKind.K2PI, RadarKind.NAVTECH] if args.radar == "all" else [RadarKind(args.radar)]
+    known = rows_for(radars[0])
+    combinations = [c.strip() for c in (args.combinations or ",".join(known)).split(",")]
+    unknown = [c for c in combinations if c not in known]
     if unknown:
-        parser.error(f"unknown combination {unknown[0]!r}; known: {', '.join(COMBINATIONS)}")
+        parser.error(f"unknown combination {unknown[0]!r}; known: {', '.join(known)}")
     if args.cpu:
         TIMER.clock = time.process_time
     TIMER.install()
-    radars = [RadarKind.K2PI, RadarKind.NAVTECH] if args.radar == "all" else [RadarKind(args.radar)]
     scenarios = (
         [ScenarioName.ORCHARD, ScenarioName.URBAN]
         if args.scenario == "all"
