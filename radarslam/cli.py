@@ -270,9 +270,8 @@ def _default_sensors(summary: DatasetSummary) -> list[Sensor]:
 
 
 def _phaser_note(summary: DatasetSummary, cfg: SlamConfig) -> None:
-    from radarslam.slam import check_sensors, phaser_only
+    from radarslam.slam import phaser_only
 
-    check_sensors(summary, cfg.sensors)  # (run_slam checks again) an error goes before the note
     if phaser_only(summary) and cfg.supervised:
         typer.echo(
             "radarslam: a phased-array radar gives trees at its stops, not odometry: keyframes "
@@ -301,13 +300,14 @@ def slam(
     """SLAM: radar odometry, trees, gyro, odometer and GNSS in a GTSAM factor graph."""
     from radarslam.datasets import open_dataset
     from radarslam.simulation import check_output
-    from radarslam.slam import run_slam
+    from radarslam.slam import check_sensors, run_slam
     from radarslam.slam_report import format_summary
 
     chosen = parse_sensors(sensors) if sensors is not None else None
     check_output(out, force)
     summary = open_dataset(path).summary()
     cfg = SlamConfig(sensors=chosen or _default_sensors(summary), mode=mode)
+    check_sensors(summary, cfg.sensors)  # before the note (run_slam checks again)
     _phaser_note(summary, cfg)
     with (
         rerun_sink(rerun, f"slam {path.name}", rerun_every) as sink,

@@ -93,8 +93,8 @@ def quicklook_from_dataset(reader: DatasetReader, out: Path) -> Path:
     n_scans = next((s.count for s in summary.streams if s.name == "/radar/polar"), 0)
     n_sweeps = next((s.count for s in summary.streams if s.name == "/radar/phaser"), 0)
     truth, poses, scan, k = None, [], None, 0
-    sweeps: dict[int, list[PhaserSweep]] = {}
-    middle_stop: int | None = None
+    stop: list[PhaserSweep] = []  # the sweeps of the latest phased-array stop, up to the middle
+    sweeps_seen, middle_found = 0, False
     for record in reader.records():
         if isinstance(record, SceneTruth):
             truth = record
@@ -104,12 +104,15 @@ def quicklook_from_dataset(reader: DatasetReader, out: Path) -> Path:
             k += 1
             if k == max(1, n_scans // 2):
                 scan = record
-        elif isinstance(record, PhaserSweep) and middle_stop in (None, record.robot_pose_id):
-            sweeps.setdefault(record.robot_pose_id, []).append(record)
-            if sum(map(len, sweeps.values())) >= max(1, n_sweeps // 2):
-                middle_stop = record.robot_pose_id
+        elif isinstance(record, PhaserSweep):
+            if stop and stop[0].robot_pose_id == record.robot_pose_id:
+                stop.append(record)
+            elif not middle_found:
+                stop = [record]
+            sweeps_seen += 1
+            middle_found = middle_found or sweeps_seen >= max(1, n_sweeps // 2)
     traj = np.array(poses).reshape(-1, 4)
-    fused = fuse_sweeps(sweeps[middle_stop]) if scan is None and middle_stop is not None else None
+    fused = fuse_sweeps(stop) if scan is None and stop else None
     t = scan.t if scan is not None else fused.t if fused is not None else None
     pose = None
     if t is not None and len(traj):
