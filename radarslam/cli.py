@@ -259,7 +259,9 @@ def _default_sensors(summary: DatasetSummary) -> list[Sensor]:
     from radarslam.slam import dataset_sensors
 
     chosen = dataset_sensors(summary)
-    lacking = [s.value for s in Sensor if s not in chosen]
+    lacking = [
+        ("panoramic " if s is Sensor.RADAR else "") + s.value for s in Sensor if s not in chosen
+    ]
     if lacking:
         typer.echo(
             f"radarslam: fusing {', '.join(s.value for s in chosen)}; the dataset has no "
