@@ -21,6 +21,7 @@ from frontend.peaks import PeakParams
 from frontend.phaser import FusedScan, LeverArm, fuse_sweeps, xy_map
 from frontend.ppi import CartesianGrid, PpiCache
 from radarslam.datasets import open_dataset
+from radarslam.datasets.base import DatasetSummary
 from radarslam.errors import DatasetError
 from radarslam.landmark_eval import (
     DetectionScore,
@@ -409,13 +410,20 @@ def aggregate_map(
     return centre[keep], count[keep]
 
 
+RADAR_KINDS = ("PolarScan", "RadarData")  # panoramic scans, phased-array sweeps (StreamInfo.kind)
+
+
+def radar_messages(summary: DatasetSummary) -> int:
+    """Scans and sweeps of every radar stream: what a run's progress counts."""
+    return sum(s.count for s in summary.streams if any(k in s.kind for k in RADAR_KINDS))
+
+
 def run_landmarks(
     path: Path, out: Path, progress: Progress | None = None, sink: Sink | None = None
 ) -> LandmarkResult:
     reader = open_dataset(path)
     summary = reader.summary()
-    kinds = ("PolarScan", "RadarData")
-    total = sum(s.count for s in summary.streams if any(k in s.kind for k in kinds))
+    total = radar_messages(summary)
     if total == 0:
         names = ", ".join(s.name for s in summary.streams) or "nothing"
         raise DatasetError(f"{path}: holds no radar scans (it has {names})")

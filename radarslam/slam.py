@@ -26,7 +26,7 @@ from radarslam.config import Sensor, SlamConfig
 from radarslam.datasets import open_dataset
 from radarslam.datasets.base import DatasetSummary
 from radarslam.errors import DatasetError
-from radarslam.landmarks import LandmarkExtractor
+from radarslam.landmarks import RADAR_KINDS, LandmarkExtractor, radar_messages
 from radarslam.loops import LoopDetector
 from radarslam.odometry import params_for
 from radarslam.simulation import atomic_output
@@ -57,11 +57,11 @@ SCAN_INTERVALS_KEPT = 9  # scan intervals whose median is the scan period (robus
 # m around the latest estimate where loop candidates may lie: the scans the post-processing
 # holds back (about 15 m of driving) plus the few metres a place match spans.
 LOOP_SEARCH_RADIUS = 25.0
-PHASER_KIND = "RadarData"  # the phased-array radar's sweeps: trees, but no odometry
-# Which dataset streams (StreamInfo.kind) feed which sensor of the graph.
+# Which dataset streams (StreamInfo.kind) feed which sensor of the graph: trees come from either
+# radar, odometry from the panoramic one only.
 STREAM_KINDS = {
     Sensor.RADAR: ("PolarScan",),
-    Sensor.LANDMARKS: ("PolarScan", PHASER_KIND),
+    Sensor.LANDMARKS: RADAR_KINDS,
     Sensor.GYRO: ("Imu",),
     Sensor.ODOMETER: ("wheel",),
     Sensor.GNSS: ("NavSatFix",),
@@ -560,8 +560,7 @@ def run_slam(
     summary = reader.summary()
     check_sensors(summary, cfg.sensors)
     cfg = resolved(cfg, summary)
-    kinds = ("PolarScan", PHASER_KIND)
-    total = sum(s.count for s in summary.streams if any(k in s.kind for k in kinds))
+    total = radar_messages(summary)
     faults = summary.extra.get("faults") or []
     logger = SlamLogger(sink or NullSink(), faults)
     with atomic_output(out, force) as folder:
