@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from backend.association import AssociationParams, DataAssociator, LandmarkMap
-from backend.graph import Kernel, Mode, PoseGraph
+from backend.graph import Kernel, Mode, PoseGraph, chord_length
 from backend.gyro_bias import BiasCheck, GyroBiasParams, GyroBiasTracker
 from backend.preintegration import (
     SampleGapError,
@@ -79,8 +79,11 @@ LOOP_GATE_INFLATION = 4.0
 # 0.05 rad. At the corners of a headland turn (0.44 rad per K2Pi scan) that trend is wrong: a yaw
 # measured to 1 mrad became 70 mrad off, 10-80 sigma of the front-end's covariance. Where the
 # post-processing moved a pair's yaw by more than TRUSTED_MOVE_SIGMAS of its own sigma, the gyro
-# over the same interval decides between the two values. RAW_PAIRS_KEPT front-end pairs are kept
-# for this (the post-processing lag is 4 pairs).
+# over the same interval decides between the two pairs; where it moved the distance by more than
+# that many sigmas of the odometer and the pair, the odometer does. The whole pair goes back, not
+# only its yaw: at a K2Pi street corner the filter took a 3.3 m step measured to 5 mm to 7.7 m,
+# and the graph followed it over the wheels (urban radar + gyro + odometer ATE 6.2 m).
+# RAW_PAIRS_KEPT front-end pairs are kept for this (the post-processing lag is 4 pairs).
 TRUSTED_MOVE_SIGMAS = 3.0
 RAW_PAIRS_KEPT = 64
 
@@ -145,7 +148,7 @@ class Counters:
     gyro_bias_steps: int = 0
     loop_closures: int = 0
     loops_rejected: int = 0  # verified matches the predicted relative pose contradicts
-    radar_yaw_restored: int = 0  # pairs whose front-end yaw the gyro preferred (_refereed_yaw)
+    radar_pairs_restored: int = 0  # front-end pairs the gyro or odometer preferred (_refereed_pair)
 
 
 class RadarSlam:
@@ -207,7 +210,7 @@ class RadarSlam:
 
     def observe_pair(self, radar: RelativePose) -> BiasCheck | None:
         """A radar pair as it arrives (ahead of the keyframes): checks the gyro bias against it,
-        and is kept for `_refereed_yaw`."""
+        and is kept for `_refereed_pair`."""
         if radar.valid:
             self._raw_pairs[(radar.t0, radar.t1)] = radar
             while len(self._raw_pairs) > RAW_PAIRS_KEPT:
@@ -272,7 +275,7 @@ class RadarSlam:
         self._attach_fixes(kf)
         prev, self._last = self._last, kf
         if prev is not None:
-            kf.radar = self._refereed_yaw(prev, kf)
+            kf.radar = self._refereed_pair(prev, kf)
             kf.motion = self._motion(prev, kf)
         if not self._anchored:
             self._local[kf.index] = self._dead_reckoned(prev, kf)
@@ -399,29 +402,51 @@ class RadarSlam:
         cov = np.diag([distance[1], lateral**2, yaw_var])
         self.graph.add_odometry(i, j, tuple(kf.motion), cov, self.p.odometry_kernel)
 
-    def _refereed_yaw(self, prev: Keyframe, kf: Keyframe) -> RelativePose | None:
-        """The keyframe's radar pair, with the front-end's yaw back if the post-processing moved
-        it beyond TRUSTED_MOVE_SIGMAS and the gyro agrees with the front-end's yaw better."""
+    def _refereed_pair(self, prev: Keyframe, kf: Keyframe) -> RelativePose | None:
+        """The keyframe's radar pair, or the front-end's own if the post-processing moved it
+        beyond TRUSTED_MOVE_SIGMAS and the gyro or the odometer agrees with the front-end's."""
         radar = kf.radar
         raw = None if radar is None else self._raw_pairs.pop((radar.t0, radar.t1), None)
-        if radar is None or raw is None or not self.p.use_gyro:
+        if radar is None or raw is None:
             return radar
+        if self._gyro_prefers(prev, kf, radar, raw) or self._odometer_prefers(prev, kf, radar, raw):
+            self.counters.radar_pairs_restored += 1
+            return raw
+        return radar
+
+    def _gyro_prefers(
+        self, prev: Keyframe, kf: Keyframe, radar: RelativePose, raw: RelativePose
+    ) -> bool:
+        """Whether the gyro's turn is nearer the front-end's yaw, moved beyond its sigmas."""
         sigma = math.sqrt(float(np.asarray(raw.covariance)[2, 2]))
-        if abs(math.remainder(radar.dyaw - raw.dyaw, math.tau)) <= TRUSTED_MOVE_SIGMAS * sigma:
-            return radar
+        moved = abs(math.remainder(radar.dyaw - raw.dyaw, math.tau)) > TRUSTED_MOVE_SIGMAS * sigma
+        if not (moved and self.p.use_gyro):
+            return False
         try:
             gyro = self._gyro_turn(prev, kf)
         except SampleGapError:
             gyro = None
         if gyro is None:
-            return radar
+            return False
         turn = gyro[0]
-        if abs(math.remainder(raw.dyaw - turn, math.tau)) < abs(
+        return abs(math.remainder(raw.dyaw - turn, math.tau)) < abs(
             math.remainder(radar.dyaw - turn, math.tau)
-        ):
-            self.counters.radar_yaw_restored += 1
-            return replace(radar, dyaw=raw.dyaw)
-        return radar
+        )
+
+    def _odometer_prefers(
+        self, prev: Keyframe, kf: Keyframe, radar: RelativePose, raw: RelativePose
+    ) -> bool:
+        """Whether the odometer's distance is nearer the front-end's, moved beyond the sigmas of
+        both (a move the odometer cannot resolve is left to the post-processing)."""
+        distance = self._distance(prev, kf) if self.p.use_odometer else None
+        if distance is None:
+            return False
+        raw_step, step = math.hypot(raw.dx, raw.dy), math.hypot(radar.dx, radar.dy)
+        sigma = math.sqrt(distance[1] + float(np.max(np.diag(raw.covariance)[:2])))
+        if abs(step - raw_step) <= TRUSTED_MOVE_SIGMAS * sigma:
+            return False
+        chord = chord_length(distance[0], raw.dyaw)
+        return abs(raw_step - chord) < abs(step - chord)
 
     def _yaw_increment(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
         try:
