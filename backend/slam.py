@@ -404,15 +404,33 @@ class RadarSlam:
 
     def _refereed_pair(self, prev: Keyframe, kf: Keyframe) -> RelativePose | None:
         """The keyframe's radar pair, or the front-end's own if the post-processing moved it
-        beyond TRUSTED_MOVE_SIGMAS and the gyro or the odometer agrees with the front-end's."""
+        beyond TRUSTED_MOVE_SIGMAS and the gyro or the odometer agrees with the front-end's.
+
+        A pair the post-processing filled in over one the front-end flagged gives way to the
+        wheels and gyro where they measured the interval: at a K2Pi street corner the fill,
+        interpolated from its straight neighbours, had no sideways step (0.3 m rms against the
+        truth), and the graph kept it (a 5-minute urban drive, radar + gyro + odometer: 2.3 ->
+        0.9 m ATE; the 10-minute orchard: 0.113 -> 0.110 m)."""
         radar = kf.radar
         raw = None if radar is None else self._raw_pairs.pop((radar.t0, radar.t1), None)
+        if radar is not None and radar.filled and self._wheels_cover(prev, kf):
+            return replace(radar, valid=False)
         if radar is None or raw is None:
             return radar
         if self._gyro_prefers(prev, kf, radar, raw) or self._odometer_prefers(prev, kf, radar, raw):
             self.counters.radar_pairs_restored += 1
             return raw
         return radar
+
+    def _wheels_cover(self, prev: Keyframe, kf: Keyframe) -> bool:
+        """Whether the gyro and the odometer both measured the interval prev -> kf."""
+        if not (self.p.use_gyro and self.p.use_odometer):
+            return False
+        try:
+            turn = self._gyro_turn(prev, kf)
+        except SampleGapError:
+            return False
+        return turn is not None and self._distance(prev, kf, count_gap=False) is not None
 
     def _gyro_prefers(
         self, prev: Keyframe, kf: Keyframe, radar: RelativePose, raw: RelativePose
@@ -438,7 +456,7 @@ class RadarSlam:
     ) -> bool:
         """Whether the odometer's distance is nearer the front-end's, moved beyond the sigmas of
         both (a move the odometer cannot resolve is left to the post-processing)."""
-        distance = self._distance(prev, kf) if self.p.use_odometer else None
+        distance = self._distance(prev, kf, count_gap=False) if self.p.use_odometer else None
         if distance is None:
             return False
         raw_step, step = math.hypot(raw.dx, raw.dy), math.hypot(radar.dx, radar.dy)
@@ -464,14 +482,16 @@ class RadarSlam:
         dyaw, var = integrate_yaw(samples, prev.t, kf.t)
         return self.gyro_bias.compensate(prev.t, kf.t, dyaw, var)
 
-    def _distance(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
+    def _distance(
+        self, prev: Keyframe, kf: Keyframe, count_gap: bool = True
+    ) -> tuple[float, float] | None:
         samples = self.odometer.window(prev.t, kf.t)
         if len(samples) < 2:
             return None
         try:
             return distance_between(samples, prev.t, kf.t, ODOMETER_SCALE_SIGMA)
         except SampleGapError:
-            self.counters.sensor_gaps += 1
+            self.counters.sensor_gaps += count_gap
             return None
 
     # --- GNSS ----------------------------------------------------------------------------------

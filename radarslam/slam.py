@@ -299,7 +299,9 @@ class PairSmoother:
             rel = scan.radar
             assert rel is not None
             cov = rel.covariance if rel.valid else FILLED_PAIR_INFLATION * rel.covariance
-            scan.radar = replace(rel, dx=dx, dy=dy, dyaw=dyaw, covariance=cov, valid=True)
+            scan.radar = replace(
+                rel, dx=dx, dy=dy, dyaw=dyaw, covariance=cov, valid=True, filled=not rel.valid
+            )
             out.append(scan)
         return out
 

@@ -245,6 +245,7 @@ class RelativePose:
     covariance: np.ndarray
     quality: float
     valid: bool = True
+    filled: bool = False  # interpolated by the post-processing over a pair the front-end flagged
 
 
 @dataclass

@@ -87,3 +87,23 @@ def test_the_odometer_restores_the_front_ends_distance():
 def test_the_odometer_keeps_a_move_it_agrees_with_or_cannot_resolve():
     assert stepped_keyframe(7.7, 7.7) == (pytest.approx(7.7), 0)
     assert stepped_keyframe(3.4, 3.3) == (pytest.approx(3.4), 0)  # 0.1 m: within its sigma
+
+
+def filled_keyframe(use_odometer: bool) -> tuple[bool, int]:
+    """(valid, invalid count) of a post-processing fill the keyframe at t = 2 s is given, with the
+    gyro and (or not) the odometer over the interval."""
+    slam = RadarSlam(BackendParams(use_odometer=use_odometer, use_gnss=False, use_landmarks=False,
+                                   track_gyro_bias=False))  # fmt: skip
+    for t in np.arange(0.0, 3.0, 0.01):
+        slam.add_gyro(GyroSample(float(t), TURN, 0.002))
+        slam.add_odometer(OdometerSample(float(t), 3.3 * t, 3.3, 0.02))
+    fill = RelativePose(1.0, 2.0, 3.3, 0.0, 0.0, 10 * COV, 3.0, valid=True, filled=True)
+    slam.add_scan(1.0, None, None)
+    slam.add_scan(2.0, fill, None)
+    slam.finish()
+    return slam._last.radar.valid, slam.counters.radar_invalid  # type: ignore[union-attr]
+
+
+def test_a_filled_pair_gives_way_to_the_wheels_and_gyro():
+    assert filled_keyframe(use_odometer=True) == (False, 1)
+    assert filled_keyframe(use_odometer=False) == (True, 0)  # the fill is all there is
