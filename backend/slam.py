@@ -409,8 +409,8 @@ class RadarSlam:
         A pair the post-processing filled in over one the front-end flagged gives way to the
         wheels and gyro where they measured the interval: at a K2Pi street corner the fill,
         interpolated from its straight neighbours, had no sideways step (0.3 m rms against the
-        truth), and the graph kept it (a 5-minute urban drive, radar + gyro + odometer: 2.3 ->
-        0.9 m ATE; the 10-minute orchard: 0.113 -> 0.110 m)."""
+        truth), and the graph kept it (benchmarks/slam.py, K2Pi urban: all 1.32 -> 0.60 m ATE;
+        orchard: + landmarks 0.063 -> 0.033 m)."""
         radar = kf.radar
         raw = None if radar is None else self._raw_pairs.pop((radar.t0, radar.t1), None)
         if radar is not None and radar.filled and self._wheels_cover(prev, kf):
