@@ -82,7 +82,7 @@ LOOP_GATE_INFLATION = 4.0
 # over the same interval decides between the two pairs; where it moved the distance by more than
 # that many sigmas of the odometer and the pair, the odometer does. The whole pair goes back, not
 # only its yaw: at a K2Pi street corner the filter took a 3.3 m step measured to 5 mm to 7.7 m,
-# and the graph followed it over the wheels (urban radar + gyro + odometer ATE 6.2 m).
+# and the graph followed it over the wheels (its track jumped 4.3 m there and kept the jump).
 # RAW_PAIRS_KEPT front-end pairs are kept for this (the post-processing lag is 4 pairs).
 TRUSTED_MOVE_SIGMAS = 3.0
 RAW_PAIRS_KEPT = 64
