@@ -426,10 +426,7 @@ class RadarSlam:
         """Whether the gyro and the odometer both measured the interval prev -> kf."""
         if not (self.p.use_gyro and self.p.use_odometer):
             return False
-        try:
-            turn = self._gyro_turn(prev, kf)
-        except SampleGapError:
-            return False
+        turn = self._yaw_increment(prev, kf, count_gap=False)
         return turn is not None and self._distance(prev, kf, count_gap=False) is not None
 
     def _gyro_prefers(
@@ -440,10 +437,7 @@ class RadarSlam:
         moved = abs(math.remainder(radar.dyaw - raw.dyaw, math.tau)) > TRUSTED_MOVE_SIGMAS * sigma
         if not (moved and self.p.use_gyro):
             return False
-        try:
-            gyro = self._gyro_turn(prev, kf)
-        except SampleGapError:
-            gyro = None
+        gyro = self._yaw_increment(prev, kf, count_gap=False)
         if gyro is None:
             return False
         turn = gyro[0]
@@ -466,11 +460,13 @@ class RadarSlam:
         chord = chord_length(distance[0], raw.dyaw)
         return abs(raw_step - chord) < abs(step - chord)
 
-    def _yaw_increment(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
+    def _yaw_increment(
+        self, prev: Keyframe, kf: Keyframe, count_gap: bool = True
+    ) -> tuple[float, float] | None:
         try:
             return self._gyro_turn(prev, kf)
         except SampleGapError:
-            self.counters.sensor_gaps += 1
+            self.counters.sensor_gaps += count_gap
             return None
 
     def _gyro_turn(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
