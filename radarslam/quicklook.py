@@ -83,6 +83,7 @@ def phaser_quicklook_data(
     data.ppi_db = 20 * np.log10(np.maximum(xy, 1e-6 * peak) / peak)
     data.ppi_extent = PHASER_MAP_EXTENT[1]
     data.scan_label = f"phased-array stop {fused.robot_pose_id}, fused sweeps"
+    data.map_label = "XY map"
     return data
 
 

@@ -21,7 +21,8 @@ class QuickLookData:
     max_range: float
     ppi_db: np.ndarray | None
     ppi_extent: float  # half-width of the PPI image, m
-    scan_label: str = "polar scan"  # what the two lower panels show
+    scan_label: str = "polar scan"  # what the lower-left panel shows
+    map_label: str = "Cartesian PPI"  # what the lower-right panel shows
 
 
 KIND_COLOURS = {"trunk": "tab:green", "pole": "tab:gray", "rock": "tab:brown"}
@@ -129,5 +130,5 @@ def _ppi(ax, data: QuickLookData) -> None:
     im = ax.imshow(data.ppi_db, cmap="inferno", extent=(e, -e, -e, e))
     ax.set_xlabel("y left [m] (sensor frame)")
     ax.set_ylabel("x forward [m]")
-    ax.set_title("Cartesian PPI [dB]" if data.scan_label == "polar scan" else "XY map [dB]")
+    ax.set_title(f"{data.map_label} [dB]")
     ax.figure.colorbar(im, ax=ax, shrink=0.8)

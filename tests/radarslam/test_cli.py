@@ -78,7 +78,7 @@ def test_the_quicklook_of_a_phased_array_bag_shows_a_stop_and_its_xy_map(tmp_pat
     monkeypatch.setattr(quicklook, "save_quicklook", lambda data, out: shown.append(data) or out)
     quicklook.quicklook_from_dataset(open_dataset(bag), tmp_path / "q.png")
     (data,) = shown
-    assert data.scan_label == "phased-array stop 0, fused sweeps"
+    assert data.scan_label == "phased-array stop 0, fused sweeps" and data.map_label == "XY map"
     assert data.polar_db.shape[0] == len(data.azimuths) == 341  # global angles -170..170 deg
     assert data.polar_db.max() == 0.0  # dB below the stop's peak
     assert data.ppi_db.shape == (260, 260) and data.scan_pose is not None
