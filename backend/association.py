@@ -11,7 +11,11 @@ Per keyframe (pure: no I/O, no gtsam):
    the hypothesis with most pairings whose stacked innovation passes chi2(2k dof, p), with the
    pose covariance shared by all pairings (map landmarks are taken as mutually uncorrelated);
 5. unmatched observations that no landmark could explain feed tentative tracks; a track seen
-   `confirm_sightings` times within `confirm_window` keyframes becomes a new landmark.
+   `confirm_sightings` times within `confirm_window` keyframes becomes a new landmark. Its
+   sightings are gated on their measurement noise and the pose's drift since the track began
+   (`record_motion`), not on the pose's absolute uncertainty: without GNSS that grows to metres,
+   and the point where a wall reflects, which slides along the wall as the vehicle drives, then
+   passed for a tree (K2Pi city, 5 minutes: association 80 -> 95 %).
 
 Why innovations in the world frame and not in (bearing, range): they are exactly linear in the
 pose translation. With a 1 m pose error against 5 cm range noise, the second-order terms of a
@@ -26,9 +30,11 @@ hypotheses still fit equally well, the observations they disagree on are left un
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import lru_cache
+from itertools import pairwise
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -390,9 +396,31 @@ def nearest_neighbour(pairs: _Pairs) -> list[int]:
     return list(chosen.values())
 
 
+def relative_covariance(steps: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """World-frame covariance [3, 3] of the last pose relative to the first, fixed, one.
+
+    `steps` are (pose x, y, yaw in the world, covariance of the motion that reached it in the
+    previous pose's frame), the first entry being the fixed pose (its covariance is unused).
+    First order: a yaw error at one pose swings every later position about it.
+    """
+    cov = np.zeros((POSE_DOF, POSE_DOF))
+    for (before, _), (after, step_cov) in pairwise(steps):
+        f = np.eye(POSE_DOF)
+        f[0, 2], f[1, 2] = -(after[1] - before[1]), after[0] - before[0]
+        g = _frame_rotation(before[2])
+        cov = f @ cov @ f.T + g @ step_cov @ g.T
+    return cov
+
+
+def _frame_rotation(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 @dataclass
 class _Tentative:
-    """An unconfirmed tree: information-weighted mean of its sightings' world positions."""
+    """An unconfirmed tree: information-weighted mean of its sightings' world positions, with
+    their measurement covariances (the pose's part is added when gating)."""
 
     information: np.ndarray
     information_xy: np.ndarray
@@ -411,9 +439,11 @@ class _Tentative:
     def xy(self) -> np.ndarray:
         return np.linalg.solve(self.information, self.information_xy)
 
+    @property
+    def first_keyframe(self) -> int:
+        return self.sightings[0][0]
+
     def add(self, keyframe: int, index: int, xy: np.ndarray, cov: np.ndarray) -> None:
-        # Sightings are fused as independent: pose errors shared across keyframes are ignored,
-        # so the fused covariance is optimistic; it only gates the next sightings.
         info = np.linalg.inv(cov)
         self.information = self.information + info
         self.information_xy = self.information_xy + info @ xy
@@ -423,13 +453,29 @@ class _Tentative:
 class DataAssociator:
     """Associates each keyframe's tree observations with the map and confirms new trees.
 
-    Keyframe ids must increase; `confirm_window` counts keyframe ids.
+    Keyframe ids must increase; `confirm_window` counts keyframe ids. Call `record_motion` for
+    every keyframe, with or without trees, so that tentative tracks are gated on the drift since
+    they began; a track whose first keyframe's motion is not recorded is gated on the absolute
+    pose covariance instead, which bounds the drift from above.
     """
 
     def __init__(self, params: AssociationParams | None = None):
         self.params = params or AssociationParams()
         self._tentatives: list[_Tentative] = []
         self._gate = _individual_gate(self.params.gate_probability)
+        # (keyframe, pose, step covariance) of the last keyframes, consecutive ids
+        self._motion: deque[tuple[int, np.ndarray, np.ndarray]] = deque(
+            maxlen=self.params.confirm_window + 1
+        )
+
+    def record_motion(self, keyframe: int, pose: np.ndarray, step_cov: np.ndarray | None) -> None:
+        """The pose estimate a keyframe's trees are placed with, and the covariance [3, 3] of
+        the motion from the previous keyframe in that keyframe's frame; None when the motion
+        is unknown (the first keyframe, or a pose reset), which starts the record afresh."""
+        if step_cov is None or (self._motion and self._motion[-1][0] != keyframe - 1):
+            self._motion.clear()
+        cov = np.zeros((POSE_DOF, POSE_DOF)) if step_cov is None else np.asarray(step_cov, float)
+        self._motion.append((keyframe, np.asarray(pose, float), cov))
 
     @property
     def n_tentative(self) -> int:
@@ -490,26 +536,39 @@ class DataAssociator:
     ) -> list[NewLandmark]:
         """Feed observations no landmark explains into tentative tracks; return confirmed ones."""
         window = self.params.confirm_window
-        self._tentatives = [t for t in self._tentatives if keyframe - t.sightings[0][0] < window]
-        xy, cov = placed.xy, placed.covariance(pose_cov)
+        self._tentatives = [t for t in self._tentatives if keyframe - t.first_keyframe < window]
+        xy, cov = placed.xy, placed.measurement_cov
         unclaimed = set(free.tolist())
-        for t_index, o in self._tentative_pairs(xy, cov, free):
+        for t_index, o in self._tentative_pairs(keyframe, placed, pose_cov, free):
             self._tentatives[t_index].add(keyframe, o, xy[o], cov[o])
             unclaimed.discard(o)
         for o in sorted(unclaimed):
             self._tentatives.append(_Tentative.start(keyframe, o, xy[o], cov[o]))
         return self._confirm()
 
+    def _drifts(self, keyframe: int, pose_cov: np.ndarray) -> np.ndarray:
+        """[t, 3, 3] covariance of the pose at `keyframe` relative to the one at each tentative's
+        first keyframe (world frame); `pose_cov` where that motion is not recorded."""
+        recorded = {k: (pose, cov) for k, pose, cov in self._motion}
+        by_start: dict[int, np.ndarray] = {}
+        for start in {t.first_keyframe for t in self._tentatives}:
+            known = start in recorded and keyframe in recorded
+            steps = [recorded[k] for k in range(start, keyframe + 1)] if known else []
+            by_start[start] = relative_covariance(steps) if known else pose_cov
+        return np.array([by_start[t.first_keyframe] for t in self._tentatives])
+
     def _tentative_pairs(
-        self, xy: np.ndarray, cov: np.ndarray, free: np.ndarray
+        self, keyframe: int, placed: PlacedObservations, pose_cov: np.ndarray, free: np.ndarray
     ) -> list[tuple[int, int]]:
         """One-to-one (tentative, observation) pairs inside the gate, nearest first."""
         if not self._tentatives or len(free) == 0:
             return []
         t_xy = np.array([t.xy for t in self._tentatives])
-        t_cov = np.array([t.covariance for t in self._tentatives])
-        d = xy[free][None, :, :] - t_xy[:, None, :]
-        s = cov[free][None, :, :, :] + t_cov[:, None, :, :]
+        h = placed.h_pose[free]
+        t_cov = np.array([t.covariance for t in self._tentatives])[:, None]
+        pose_part = np.einsum("nij,tjk,nlk->tnil", h, self._drifts(keyframe, pose_cov), h)
+        d = placed.xy[free][None, :, :] - t_xy[:, None, :]
+        s = placed.measurement_cov[free][None] + t_cov + pose_part
         d2 = np.einsum("tni,tni->tn", d, np.linalg.solve(s, d[..., None])[..., 0])
         pairs: list[tuple[int, int]] = []
         used_t: set[int] = set()

@@ -290,17 +290,22 @@ class RadarSlam:
             self.graph.add_pose_prior_covariance(
                 kf.index, tuple(guess), RESEED_INFLATION * prior.covariance
             )
+            return [self._commit(prev, kf, guess, reseeded=True)]
         return [self._commit(prev, kf, guess)]
 
-    def _commit(self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray) -> PoseEstimate:
+    def _commit(
+        self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray, reseeded: bool = False
+    ) -> PoseEstimate:
         self.graph.insert_pose(kf.index, tuple(guess))
         self._times[kf.index] = kf.t
+        step_cov = None
         if prev is None:
             # Without GNSS the first pose defines the frame; with it, the fixes do.
             sigmas = ANCHORED_POSE_SIGMAS if self.p.use_gnss else FIRST_POSE_SIGMAS
             self.graph.add_prior(kf.index, tuple(guess), sigmas)
         else:
-            self._add_motion_factors(prev, kf)
+            step_cov = self._add_motion_factors(prev, kf)
+        self.associator.record_motion(kf.index, guess, None if reseeded else step_cov)
         pose_cov = self._predicted_covariance(kf)
         self._add_gnss_factors(kf, guess, pose_cov)
         if self.p.use_landmarks and kf.trees is not None and len(kf.trees):
@@ -352,7 +357,9 @@ class RadarSlam:
             return wheel_path(gyro, wheels, prev.t, kf.t, self.gyro_bias.bias_at(kf.t))
         return np.array([distance[0] * math.cos(turn / 2), distance[0] * math.sin(turn / 2), turn])
 
-    def _add_motion_factors(self, prev: Keyframe, kf: Keyframe) -> None:
+    def _add_motion_factors(self, prev: Keyframe, kf: Keyframe) -> np.ndarray:
+        """The factors between two keyframes; returns the covariance of the one that carries the
+        whole relative pose (radar, wheels or constant velocity)."""
         i, j = prev.index, kf.index
         radar = kf.radar if self.p.use_radar else None
         if radar is not None and not radar.valid:
@@ -369,19 +376,21 @@ class RadarSlam:
             self.graph.add_odometry(i, j, (0.0, 0.0, 0.0), cov, Kernel.NONE)
             distance = None
         if radar is None and distance is not None:
-            self._add_wheel_motion(i, j, kf, distance, dyaw)
-            return
+            return self._add_wheel_motion(i, j, kf, distance, dyaw)
         if dyaw is not None:
             self.graph.add_gyro(i, j, dyaw[0], dyaw[1], self.p.gyro_kernel)
         if distance is not None:
             turn = dyaw[0] if dyaw is not None else float(kf.motion[2])
             self.graph.add_odometer_distance(i, j, *distance, turn, self.p.odometry_kernel)
-        elif radar is None:  # nothing fixes the position of j: constant velocity, loosely
-            cov = np.diag(np.square(WEAK_MOTION_SIGMAS))
-            if dyaw is not None:
-                cov[2, 2] = dyaw[1]
-            self.graph.add_odometry(i, j, tuple(kf.motion), cov, Kernel.NONE)
-            self.counters.weak_links += 1
+        if radar is not None:
+            return radar.covariance
+        # Nothing fixes the position of j: constant velocity, loosely.
+        cov = np.diag(np.square(WEAK_MOTION_SIGMAS))
+        if dyaw is not None:
+            cov[2, 2] = dyaw[1]
+        self.graph.add_odometry(i, j, tuple(kf.motion), cov, Kernel.NONE)
+        self.counters.weak_links += 1
+        return cov
 
     def _add_wheel_motion(
         self,
@@ -390,7 +399,7 @@ class RadarSlam:
         kf: Keyframe,
         distance: tuple[float, float],
         dyaw: tuple[float, float] | None,
-    ) -> None:
+    ) -> np.ndarray:
         """Without radar, the wheels and gyro give the whole relative pose: distance along the
         chord, a small lateral slip, and the yaw; a range factor alone would leave the heading
         of the step free."""
@@ -401,6 +410,7 @@ class RadarSlam:
         )
         cov = np.diag([distance[1], lateral**2, yaw_var])
         self.graph.add_odometry(i, j, tuple(kf.motion), cov, self.p.odometry_kernel)
+        return cov
 
     def _refereed_pair(self, prev: Keyframe, kf: Keyframe) -> RelativePose | None:
         """The keyframe's radar pair, or the front-end's own if the post-processing moved it

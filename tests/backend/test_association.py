@@ -11,6 +11,7 @@ from backend.association import (
     LandmarkMap,
     association_precision,
     place_observations,
+    relative_covariance,
     true_tree_of,
 )
 from radarslam.types import LandmarkObservations
@@ -214,6 +215,53 @@ def test_tentatives_expire_and_inconsistent_sightings_never_confirm():
             keyframe, TRUE_POSE, TIGHT_POSE_COV, empty, sighting(keyframe, moved)
         )
         assert result.new_landmarks == []
+
+
+def test_relative_covariance_swings_later_positions_with_an_early_yaw_error():
+    yaw_var = 1e-4
+    steps = [(np.array([0.0, 0.0, 0.0]), np.zeros((3, 3)))]
+    for k in (1, 2):  # 1 m steps along x, each with a yaw error only
+        steps.append((np.array([float(k), 0.0, 0.0]), np.diag([0.0, 0.0, yaw_var])))
+    cov = relative_covariance(steps)
+    # the first step's yaw error swings the second 1 m step sideways
+    np.testing.assert_allclose(cov, [[0, 0, 0], [0, yaw_var, yaw_var], [0, yaw_var, 2 * yaw_var]])
+    # a step's own noise is in the frame of the pose it starts from: heading +y swaps x and y
+    turned = [(np.array([0.0, 0.0, np.pi / 2]), np.zeros((3, 3))),
+              (np.array([0.0, 1.0, np.pi / 2]), np.diag([0.04, 0.01, 0.0]))]  # fmt: skip
+    np.testing.assert_allclose(relative_covariance(turned), np.diag([0.01, 0.04, 0.0]), atol=1e-12)
+    assert np.all(relative_covariance(steps[:1]) == 0.0)
+
+
+def drive_past(associator: DataAssociator, point_at, pose_cov: np.ndarray, record: bool) -> int:
+    """Drives 2 m a keyframe along +x, sighting point_at(pose); returns landmarks confirmed."""
+    confirmed = 0
+    for k in range(5):
+        pose = np.array([2.0 * k, 0.0, 0.0])
+        if record:
+            step = None if k == 0 else np.diag([1e-4, 1e-4, 1e-6])
+            associator.record_motion(k, pose, step)
+        obs, _ = observe(point_at(pose)[None], pose, seed=k)
+        confirmed += len(
+            associator.associate(k, pose, pose_cov, LandmarkMap.empty(), obs).new_landmarks
+        )
+    return confirmed
+
+
+def test_tracks_are_gated_on_the_drift_since_they_began_not_the_absolute_pose_error():
+    # A wall's reflection sits where the beam meets the wall square on: it slides along with
+    # the vehicle, 0.5 m a keyframe here. Lost in a 2 m pose error it passes for a tree;
+    # against the few millimetres the odometry drifted since the first sighting it does not.
+    lost = np.diag([2.0**2, 2.0**2, np.deg2rad(2.0) ** 2])
+
+    def wall(pose):
+        return np.array([0.25 * pose[0], 6.0])
+
+    def tree(pose):
+        return np.array([4.0, 6.0])
+
+    assert drive_past(DataAssociator(), wall, lost, record=False) == 1
+    assert drive_past(DataAssociator(), wall, lost, record=True) == 0
+    assert drive_past(DataAssociator(), tree, lost, record=True) == 1
 
 
 def test_observations_near_a_landmark_do_not_start_tracks():
