@@ -40,7 +40,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from radarslam.types import LandmarkObservations
+from radarslam.types import LandmarkObservations, frame_rotation
 
 MEASUREMENT_DOF = 2  # a tree position in the plane
 POSE_DOF = 3
@@ -85,7 +85,8 @@ class LandmarkMap:
 
 @dataclass(frozen=True)
 class NewLandmark:
-    """A confirmed tentative track: fused world position, its covariance and its sightings.
+    """A confirmed tentative track: fused world position, the covariance of its measurements
+    (without the pose's error) and its sightings.
 
     `sightings` are (keyframe, observation index) pairs, oldest first; the last one is in the
     keyframe that confirmed it.
@@ -407,14 +408,9 @@ def relative_covariance(steps: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarra
     for (before, _), (after, step_cov) in pairwise(steps):
         f = np.eye(POSE_DOF)
         f[0, 2], f[1, 2] = -(after[1] - before[1]), after[0] - before[0]
-        g = _frame_rotation(before[2])
+        g = frame_rotation(float(before[2]))
         cov = f @ cov @ f.T + g @ step_cov @ g.T
     return cov
-
-
-def _frame_rotation(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass

@@ -28,6 +28,8 @@ import scipy.sparse as sparse
 from gtsam.symbol_shorthand import L, X
 from scipy.sparse.linalg import splu
 
+from radarslam.types import frame_rotation
+
 # A gyro constrains only the yaw of a relative pose: x/y get a sigma that carries no information.
 GYRO_FREE_SIGMA_M = 1e3
 RELINEARIZE_THRESHOLD = 0.1
@@ -94,21 +96,15 @@ def robust_noise(base, kernel: Kernel, parameter: float | None = None):
     return gtsam.noiseModel.Robust.Create(_ESTIMATORS[kernel].Create(k), base)
 
 
-def _frame_rotation(yaw: float) -> np.ndarray:
-    """Maps a Pose2 tangent vector (body frame) at heading `yaw` to world (x, y, yaw) increments."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def tangent_covariance(covariance: np.ndarray, yaw: float) -> np.ndarray:
     """A covariance over (x, y, yaw) in the outer frame as one over the Pose2 tangent at `yaw`."""
-    r = _frame_rotation(yaw)
+    r = frame_rotation(yaw)
     return r.T @ np.asarray(covariance, dtype=float) @ r
 
 
 def world_covariance(covariance: np.ndarray, yaw: float) -> np.ndarray:
     """Inverse of `tangent_covariance`."""
-    r = _frame_rotation(yaw)
+    r = frame_rotation(yaw)
     return r @ np.asarray(covariance, dtype=float) @ r.T
 
 

@@ -79,6 +79,9 @@ class AssociationConfig(BaseModel):
     confirm_sightings: int = Field(default=3, ge=1)
     confirm_window: int = Field(default=5, ge=1)
     landmark_sigma: float = Field(default=0.15, gt=0.0, description="m, of a mapped tree")
+    max_observations: int = Field(
+        default=20, ge=1, description="nearest trees per keyframe matched against the map"
+    )
 
 
 class LoopClosureConfig(BaseModel):
@@ -112,6 +115,6 @@ class SlamConfig(BaseModel):
     anchor_min_spread: float = Field(default=10.0, gt=0.0, description="m of GNSS track to anchor")
     deskew: bool = True  # radar odometry corrects motion distortion (slower, more accurate)
     radar_postprocess: bool = True  # the paper's filters on the radar pairs (4 scans of lag)
-    max_trees: int = Field(default=10, ge=1, description="nearest trees per keyframe in the graph")
+    max_trees: int = Field(default=10, ge=1, description="nearest matched trees per keyframe")
     association: AssociationConfig = AssociationConfig()
     loop_closure: LoopClosureConfig = LoopClosureConfig()

@@ -148,6 +148,7 @@ def backend_params(cfg: SlamConfig) -> BackendParams:
         anchor_min_spread=cfg.anchor_min_spread,
         landmark_sigma=cfg.association.landmark_sigma,
         max_trees=cfg.max_trees,
+        max_observations=cfg.association.max_observations,
         association=AssociationParams(
             gate_probability=cfg.association.gate_probability,
             confirm_sightings=cfg.association.confirm_sightings,

@@ -57,6 +57,13 @@ def between(a, b) -> np.ndarray:
     return np.array(_compose(_inverse(_xyt(a)), _xyt(b)))
 
 
+def frame_rotation(yaw: float) -> np.ndarray:
+    """[3, 3] rotation of (x, y, yaw) increments from the frame of a pose at heading `yaw` into
+    its parent frame: R C R^T takes a covariance C there, R^T C R back."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 class Window(StrEnum):
     """Range-FFT windows (first side lobes -13.3, -31.5, -42.7, -58 dB)."""
 
