@@ -11,6 +11,11 @@ Radar outliers (a U-turn the front-end misjudges) are erratic, so they do not pa
 consistency test, and the gyro keeps its weight exactly when the radar is wrong; a robust gyro
 kernel would discount it then.
 
+Where the wheels stand still the yaw increment is zero (unless the vehicle turns on the spot,
+which the gate rejects): `observe_still` takes the gyro's increment there as the bias. Without
+it, the phased-array radar's keyframes, 30 s apart at its stops, had a gyro yaw sigma of 8.5
+degrees (the switch-on bias sigma times 30 s), which let its few trees turn the path.
+
 The pipeline feeds pairs as they arrive, ahead of the post-processing lag, so the keyframes of a
 step's first pairs are already compensated with the new bias when they enter the graph.
 """
@@ -104,6 +109,22 @@ class GyroBiasTracker:
         if len(self._gated) == self.p.step_run and self._consistent():
             return BiasCheck(t1, nis, self._restart())
         return BiasCheck(t1, nis, None)
+
+    def observe_still(self, t0: float, t1: float, gyro: tuple[float, float]) -> bool:
+        """A gyro yaw increment (value, variance) over [t0, t1] while the wheels stood still:
+        unless the vehicle turned on the spot, it is the bias times the interval. Gated as in
+        `observe`, but never part of a step: a skid-steered vehicle turning on the spot has still
+        wheels too. An interval ending before the last one observed is ignored (with the radar
+        running, its pairs came first). Returns whether the bias took it."""
+        if t1 <= t0 or (self._t is not None and t1 <= self._t):
+            return False
+        self._predict(t1)
+        d = _Difference(t0, t1, gyro[0], gyro[1])
+        innovation, s = self._innovation(d)
+        if innovation * innovation / s > self._gate:
+            return False
+        self._update(d)
+        return True
 
     def _predict(self, t: float) -> None:
         if self._t is not None:

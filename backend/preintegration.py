@@ -104,6 +104,26 @@ def integrate_yaw(
     return increment, variance
 
 
+def still_intervals(
+    samples: Sequence[OdometerSample],
+    min_duration: float,
+    sigmas: float = 4.0,
+    max_gap_s: float = DEFAULT_MAX_GAP_S,
+) -> list[tuple[float, float]]:
+    """(t0, t1) runs of consecutive odometer samples whose speed is within `sigmas` of its noise
+    of zero, at least `min_duration` long and without a gap longer than `max_gap_s`."""
+    times = np.array([s.t for s in samples])
+    still = np.array([abs(s.speed) <= sigmas * s.sigma for s in samples], dtype=bool)
+    # A segment ends at a moving sample (which is a segment of its own) or at a gap.
+    breaks = ~still[1:] | ~still[:-1] | (np.diff(times) > max_gap_s)
+    segments = np.split(np.arange(len(times)), np.flatnonzero(breaks) + 1)
+    return [
+        (float(times[g[0]]), float(times[g[-1]]))
+        for g in segments
+        if len(g) and still[g[0]] and times[g[-1]] - times[g[0]] >= min_duration
+    ]
+
+
 def distance_between(
     samples: Sequence[OdometerSample],
     t0: float,

@@ -27,6 +27,7 @@ from backend.preintegration import (
     StreamBuffer,
     distance_between,
     integrate_yaw,
+    still_intervals,
     wheel_path,
 )
 from radarslam.types import (
@@ -45,6 +46,7 @@ from radarslam.types import (
 ODOMETER_SCALE_SIGMA = 0.02  # relative distance error (scale error and mild slip)
 STILL_DISTANCE = 0.05  # m between keyframes below which the vehicle counts as standing
 STILL_SIGMA = 0.02  # m: how still "standing" is
+STILL_MIN_S = 2.0  # s: the shortest standstill whose gyro yaw updates the bias
 WHEEL_FREE_YAW_VAR = 1e6  # rad^2: a standing factor leaves the heading to the other sensors
 LATERAL_SLIP = 0.05  # sideways slip per metre driven, for wheel-only motion
 LATERAL_SIGMA = 0.02  # m
@@ -151,6 +153,7 @@ class Counters:
     loop_closures: int = 0
     loops_rejected: int = 0  # verified matches the predicted relative pose contradicts
     radar_pairs_restored: int = 0  # front-end pairs the gyro or odometer preferred (_refereed_pair)
+    gyro_still_updates: int = 0  # standstills whose gyro yaw updated the bias
 
 
 class RadarSlam:
@@ -277,6 +280,7 @@ class RadarSlam:
         self._attach_fixes(kf)
         prev, self._last = self._last, kf
         if prev is not None:
+            self._observe_standstill(prev, kf)
             kf.radar = self._refereed_pair(prev, kf)
             kf.motion = self._motion(prev, kf)
         if not self._anchored:
@@ -480,6 +484,20 @@ class RadarSlam:
         except SampleGapError:
             self.counters.sensor_gaps += count_gap
             return None
+
+    def _observe_standstill(self, prev: Keyframe, kf: Keyframe) -> None:
+        """Zero-rate updates of the gyro bias where the wheels stood still between keyframes."""
+        if not (self.p.use_gyro and self.p.use_odometer and self.p.track_gyro_bias):
+            return
+        for t0, t1 in still_intervals(self.odometer.window(prev.t, kf.t), STILL_MIN_S):
+            samples = self.gyro.window(t0, t1)
+            if len(samples) < 2:
+                continue
+            try:
+                turn = integrate_yaw(samples, t0, t1)
+            except SampleGapError:
+                continue
+            self.counters.gyro_still_updates += self.gyro_bias.observe_still(t0, t1, turn)
 
     def _gyro_turn(self, prev: Keyframe, kf: Keyframe) -> tuple[float, float] | None:
         """Bias-compensated gyro yaw increment and its variance between two keyframes (None

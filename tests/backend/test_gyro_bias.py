@@ -68,3 +68,19 @@ def test_out_of_order_and_empty_intervals_are_ignored():
     assert tracker.observe(1.0, 2.0, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is not None
     assert tracker.observe(0.5, 1.5, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is None
     assert tracker.observe(3.0, 3.0, (0.0, GYRO_VAR), (0.0, RADAR_VAR)) is None
+
+
+def test_standstills_give_the_bias_but_a_turn_on_the_spot_is_not_taken():
+    rng = np.random.default_rng(3)
+    tracker = GyroBiasTracker()
+    bias, still_s = 1.5e-3, 25.0
+    for k in range(4):  # stops of 25 s, 5 s apart
+        t0 = 30.0 * k
+        yaw = bias * still_s + rng.normal(0, np.sqrt(GYRO_VAR * still_s))
+        assert tracker.observe_still(t0, t0 + still_s, (yaw, GYRO_VAR * still_s))
+    assert tracker.bias == pytest.approx(bias, abs=1e-4)
+    assert np.sqrt(tracker.variance) < 1e-4
+    # skid steering: 90 degrees on the spot in 10 s, wheels still
+    assert not tracker.observe_still(130.0, 140.0, (np.pi / 2, GYRO_VAR * 10.0))
+    assert tracker.bias == pytest.approx(bias, abs=1e-4) and tracker.steps == 0
+    assert not tracker.observe_still(100.0, 125.0, (0.0, GYRO_VAR))  # older than the last one

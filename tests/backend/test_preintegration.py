@@ -6,6 +6,7 @@ from backend.preintegration import (
     StreamBuffer,
     distance_between,
     integrate_yaw,
+    still_intervals,
     trapezoid_weights,
 )
 from radarslam.types import GyroSample, OdometerSample
@@ -165,3 +166,22 @@ def test_buffer_window_brackets_the_interval_and_prune_keeps_one_before():
     buffer.prune(1.0)
     assert buffer.window(-1.0, 1.5)[0].t == window[0].t
     assert len(buffer) == np.count_nonzero(times > 1.0) + 1
+
+
+def test_still_intervals_are_runs_of_zero_speed_within_the_noise():
+    times = np.arange(0.0, 10.0, 0.02)
+    speed = np.where((times > 2.0) & (times < 5.0), 1.0, 0.0)
+    speed[np.searchsorted(times, 8.0)] = 0.5  # a nudge splits the second stop
+    speed += np.random.default_rng(0).normal(0.0, 0.02, len(times))
+    samples = [
+        OdometerSample(float(t), 0.0, float(v), 0.02) for t, v in zip(times, speed, strict=True)
+    ]
+    runs = still_intervals(samples, min_duration=1.0)
+    np.testing.assert_allclose(runs, [(0.0, 2.0), (5.0, 7.98), (8.02, 9.98)], atol=1e-9)
+    assert still_intervals(samples, min_duration=2.5) == [pytest.approx((5.0, 7.98))]
+    gap = samples[:60] + samples[70:100]  # 0.2 s without samples at t = 1.2 s
+    assert still_intervals(gap, min_duration=0.5) == [
+        pytest.approx((0.0, 1.18)),
+        pytest.approx((1.4, 1.98)),
+    ]
+    assert still_intervals([], min_duration=1.0) == []
