@@ -118,7 +118,7 @@ def resolved(cfg: SlamConfig, summary: DatasetSummary) -> SlamConfig:
     - no supervisor: it judges the radar by its scan rate and hands the pose to the EKF in its
       silences, and this radar would look silent all the way;
     - a tree becomes a landmark on its second sighting, unless the configuration says otherwise
-      (3 sightings made no landmark at all on simulated orchard rows; with 2, 86 % of the
+      (3 sightings made no landmark at all on simulated orchard rows; with 2, all of the
       associations are right in `benchmarks/slam.py --radar phaser`: see the README).
     """
     if not phaser_only(summary):
