@@ -548,9 +548,11 @@ class DataAssociator:
         recorded = {k: (pose, cov) for k, pose, cov in self._motion}
         by_start: dict[int, np.ndarray] = {}
         for start in {t.first_keyframe for t in self._tentatives}:
-            known = start in recorded and keyframe in recorded
-            steps = [recorded[k] for k in range(start, keyframe + 1)] if known else []
-            by_start[start] = relative_covariance(steps) if known else pose_cov
+            if start in recorded and keyframe in recorded:
+                steps = [recorded[k] for k in range(start, keyframe + 1)]
+                by_start[start] = relative_covariance(steps)
+            else:
+                by_start[start] = pose_cov
         return np.array([by_start[t.first_keyframe] for t in self._tentatives])
 
     def _tentative_pairs(

@@ -95,12 +95,10 @@ class GyroBiasTracker:
         self, t0: float, t1: float, gyro: tuple[float, float], radar: tuple[float, float]
     ) -> BiasCheck | None:
         """Gyro and radar yaw increments (value, variance) over [t0, t1]."""
-        if t1 <= t0 or (self._t is not None and t1 <= self._t):
+        d = self._difference(t0, t1, gyro[0] - radar[0], gyro[1] + radar[1])
+        if d is None:
             return None
-        self._predict(t1)
-        d = _Difference(t0, t1, gyro[0] - radar[0], gyro[1] + radar[1])
-        innovation, s = self._innovation(d)
-        nis = innovation * innovation / s
+        nis = self._nis(d)
         if nis <= self._gate:
             self._gated.clear()
             self._update(d)
@@ -116,15 +114,25 @@ class GyroBiasTracker:
         `observe`, but never part of a step: a skid-steered vehicle turning on the spot has still
         wheels too. An interval ending before the last one observed is ignored (with the radar
         running, its pairs came first). Returns whether the bias took it."""
-        if t1 <= t0 or (self._t is not None and t1 <= self._t):
-            return False
-        self._predict(t1)
-        d = _Difference(t0, t1, gyro[0], gyro[1])
-        innovation, s = self._innovation(d)
-        if innovation * innovation / s > self._gate:
+        d = self._difference(t0, t1, *gyro)
+        if d is None or self._nis(d) > self._gate:
             return False
         self._update(d)
         return True
+
+    def _difference(
+        self, t0: float, t1: float, value: float, variance: float
+    ) -> _Difference | None:
+        """The difference over [t0, t1], with the bias predicted to t1; None for an empty
+        interval or one ending before the last observed."""
+        if t1 <= t0 or (self._t is not None and t1 <= self._t):
+            return None
+        self._predict(t1)
+        return _Difference(t0, t1, value, variance)
+
+    def _nis(self, d: _Difference) -> float:
+        innovation, s = self._innovation(d)
+        return innovation * innovation / s
 
     def _predict(self, t: float) -> None:
         if self._t is not None:
