@@ -81,6 +81,11 @@ class GyroBiasTracker:
         self._onsets: list[float] = []
         self._before: list[float] = []
 
+    @property
+    def observed_until(self) -> float:
+        """The end of the latest interval taken in; `observe_still` ignores any before it."""
+        return -math.inf if self._t is None else self._t
+
     def bias_at(self, t: float) -> float:
         """The bias for a yaw interval ending at t: the current one unless a later step began."""
         k = bisect.bisect_left(self._onsets, t)
@@ -125,7 +130,7 @@ class GyroBiasTracker:
     ) -> _Difference | None:
         """The difference over [t0, t1], with the bias predicted to t1; None for an empty
         interval or one ending before the last observed."""
-        if t1 <= t0 or (self._t is not None and t1 <= self._t):
+        if t1 <= t0 or t1 <= self.observed_until:
             return None
         self._predict(t1)
         return _Difference(t0, t1, value, variance)

@@ -489,6 +489,8 @@ class RadarSlam:
         """Zero-rate updates of the gyro bias where the wheels stood still between keyframes."""
         if not (self.p.use_gyro and self.p.use_odometer and self.p.track_gyro_bias):
             return
+        if kf.t <= self.gyro_bias.observed_until:  # the radar's pairs came first: none is taken
+            return
         for t0, t1 in still_intervals(self.odometer.window(prev.t, kf.t), STILL_MIN_S):
             samples = self.gyro.window(t0, t1)
             if len(samples) < 2:
