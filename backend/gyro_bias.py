@@ -96,6 +96,19 @@ class GyroBiasTracker:
         dt = t1 - t0
         return dyaw - self.bias_at(t1) * dt, variance + self.variance * dt * dt
 
+    def chain_variance(self, dt: float) -> float:
+        """What the bias adds, beyond `compensate`'s, to a yaw increment dt long that is one
+        link of a chain (the graph's gyro factors between keyframes).
+
+        The tracked bias's error is shared by the links it spans: it decorrelates over
+        tau = P / q (P its variance, q the walk's; the tracker's time constant at steady state),
+        so a chain's yaw error grows by 2 P tau per second, not by P dt^2 per link. Counted per
+        link, the Navtech's 4 Hz graph held its heading 7x too tightly over 100 s: the 0.1 mrad/s
+        the bias lagged became half a degree of heading the GNSS fixes could not pull back.
+        """
+        tau = self.variance / self.p.walk_sigma**2
+        return max(0.0, 2.0 * tau - dt) * self.variance * dt
+
     def observe(
         self, t0: float, t1: float, gyro: tuple[float, float], radar: tuple[float, float]
     ) -> BiasCheck | None:

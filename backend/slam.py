@@ -65,6 +65,7 @@ RANSAC_TRIALS = 100
 SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the heading
 RESEED_INFLATION = 4.0
 GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
+GYRO_AGREEMENT_GATE = 3.84  # chi-square, 1 dof, p = 0.95: a pair's radar and gyro yaw agree
 MAX_FIX_AGE = 1.5  # s: older fixes are not attached to a keyframe
 GNSS_RELOCK = 20  # consecutive rejected fixes after which they are taken again (robustly)
 NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covariance
@@ -384,7 +385,8 @@ class RadarSlam:
         if radar is None and distance is not None:
             return self._add_wheel_motion(i, j, kf, distance, dyaw)
         if dyaw is not None:
-            self.graph.add_gyro(i, j, dyaw[0], dyaw[1], self.p.gyro_kernel)
+            shared = self._shared_bias_variance(prev, kf, radar, dyaw)
+            self.graph.add_gyro(i, j, dyaw[0], dyaw[1] + shared, self.p.gyro_kernel)
         if distance is not None:
             turn = dyaw[0] if dyaw is not None else float(kf.motion[2])
             self.graph.add_odometer_distance(i, j, *distance, turn, self.p.odometry_kernel)
@@ -397,6 +399,26 @@ class RadarSlam:
         self.graph.add_odometry(i, j, tuple(kf.motion), cov, Kernel.NONE)
         self.counters.weak_links += 1
         return cov
+
+    def _shared_bias_variance(
+        self, prev: Keyframe, kf: Keyframe, radar: RelativePose | None, gyro: tuple[float, float]
+    ) -> float:
+        """The gyro factor's share of the bias error its neighbours carry too, beside a radar
+        pair that agrees with it (`GyroBiasTracker.chain_variance`).
+
+        The bias is tracked against the radar's yaw, so over a chain the gyro's yaw is the
+        radar's again. Where the pair disagrees beyond the gate the gyro keeps its weight: the
+        K2Pi's city pairs, 0.23 mrad by their covariance, have a heavy tail (3.7 mrad rms), and
+        a gyro weighed below them everywhere let it turn the path (10-minute drive without GNSS:
+        0.74 -> 1.04 m; 0.90 m with this gate, 0.96 m with a p = 0.999 one). Alone, the gyro is
+        the yaw and its weight matters less.
+        """
+        if radar is None:
+            return 0.0
+        miss = math.remainder(radar.dyaw - gyro[0], math.tau)
+        if miss * miss > GYRO_AGREEMENT_GATE * (float(radar.covariance[2, 2]) + gyro[1]):
+            return 0.0
+        return self.gyro_bias.chain_variance(kf.t - prev.t)
 
     def _add_wheel_motion(
         self,

@@ -84,3 +84,43 @@ def test_standstills_give_the_bias_but_a_turn_on_the_spot_is_not_taken():
     assert not tracker.observe_still(130.0, 140.0, (np.pi / 2, GYRO_VAR * 10.0))
     assert tracker.bias == pytest.approx(bias, abs=1e-4) and tracker.steps == 0
     assert not tracker.observe_still(100.0, 125.0, (0.0, GYRO_VAR))  # older than the last one
+
+
+def chain_errors(runs=40, rate=4.0, settle=200.0, window=100.0, seed=0):
+    """Yaw errors of chains of bias-compensated gyro increments over `window` seconds, with the
+    tracker following a walking bias against a radar; and the chains' variances as modelled:
+    per link, and with the links' shared bias error."""
+    rng = np.random.default_rng(seed)
+    walk, dt = GyroBiasParams().walk_sigma, 1.0 / rate
+    gyro_var, radar_var = (1e-4) ** 2, (3e-4) ** 2  # per 0.25 s, as a 4 Hz radar and gyro
+    errors, per_link, chained = [], [], []
+    for _ in range(runs):
+        tracker, bias, error = GyroBiasTracker(), 1e-3, 0.0
+        link_var = chain_var = 0.0
+        for k in range(int((settle + window) * rate)):
+            t0 = k * dt
+            bias += rng.normal(0.0, walk * np.sqrt(dt))
+            gyro = bias * dt + rng.normal(0.0, np.sqrt(gyro_var))
+            tracker.observe(t0, t0 + dt, (gyro, gyro_var), (rng.normal(0, 3e-4), radar_var))
+            if t0 >= settle:  # the chain: compensated with the bias as tracked so far
+                value, var = tracker.compensate(t0, t0 + dt, gyro, gyro_var)
+                error += value
+                link_var += var
+                chain_var += var + tracker.chain_variance(dt)
+        errors.append(error)
+        per_link.append(link_var)
+        chained.append(chain_var)
+    return np.var(errors), np.mean(per_link), np.mean(chained)
+
+
+def test_a_chain_of_increments_shares_the_bias_error():
+    actual, per_link, chained = chain_errors()
+    assert per_link < 0.2 * actual  # independent links: several times too confident
+    assert 0.5 * actual < chained < 2.0 * actual
+
+
+def test_the_shared_bias_error_vanishes_for_links_longer_than_its_correlation():
+    tracker = GyroBiasTracker()
+    tracker.variance = 1e-8  # tau = P / q = 4 s with the default walk
+    assert tracker.chain_variance(0.25) == pytest.approx((8.0 - 0.25) * 1e-8 * 0.25)
+    assert tracker.chain_variance(30.0) == 0.0  # a stop-to-stop link: P dt^2 already covers it
