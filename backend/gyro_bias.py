@@ -16,6 +16,10 @@ which the gate rejects): `observe_still` takes the gyro's increment there as the
 it, the phased-array radar's keyframes, 30 s apart at its stops, had a gyro yaw sigma of 8.5
 degrees (the switch-on bias sigma times 30 s), which let its few trees turn the path.
 
+Since the bias follows the radar, the compensated gyro's yaw over a long chain of keyframes is
+the radar's again: `chain_variance` is what the graph's gyro factors add for the bias error they
+share, so that the radar's long-term yaw is not counted twice.
+
 The pipeline feeds pairs as they arrive, ahead of the post-processing lag, so the keyframes of a
 step's first pairs are already compensated with the new bias when they enter the graph.
 """
