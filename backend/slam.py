@@ -411,9 +411,9 @@ class RadarSlam:
         K2Pi's city pairs, 0.23 mrad by their covariance, have a heavy tail (3.7 mrad rms), and
         a gyro weighed below them everywhere let it turn the path (10-minute drive without GNSS:
         0.74 -> 1.04 m; 0.90 m with this gate, 0.96 m with a p = 0.999 one). Alone, the gyro is
-        the yaw and its weight matters less.
+        the yaw and its weight matters less; a bias not tracked is not the radar's.
         """
-        if radar is None:
+        if radar is None or not self.p.track_gyro_bias:
             return 0.0
         miss = math.remainder(radar.dyaw - gyro[0], math.tau)
         if miss * miss > GYRO_AGREEMENT_GATE * (float(radar.covariance[2, 2]) + gyro[1]):

@@ -6,6 +6,7 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
+from backend.gyro_bias import GyroBiasParams
 from backend.slam import BackendParams, RadarSlam
 from radarslam.types import GyroSample, RelativePose
 
@@ -14,10 +15,11 @@ COV = np.diag([0.01**2, 0.01**2, 3e-4**2])
 OWN = 25 * (0.002 * 0.01) ** 2  # white noise over a 0.25 s link: 25 samples of 0.002 rad/s
 
 
-def gyro_variances(last_yaw: float) -> tuple[list[float], RadarSlam]:
-    """Variances of the gyro factors of a 20 s straight drive at 4 Hz with a tracked bias; the
-    last pair's radar yaw is `last_yaw` (the gyro reads none)."""
-    slam = RadarSlam(BackendParams(use_odometer=False, use_gnss=False, use_landmarks=False))
+def gyro_variances(last_yaw: float, track_gyro_bias: bool = True) -> tuple[list[float], RadarSlam]:
+    """Variances of the gyro factors of a 20 s straight drive at 4 Hz; the last pair's radar
+    yaw is `last_yaw` (the gyro reads none)."""
+    slam = RadarSlam(BackendParams(use_odometer=False, use_gnss=False, use_landmarks=False,
+                                   track_gyro_bias=track_gyro_bias))  # fmt: skip
     variances: list[float] = []
     add_gyro = slam.graph.add_gyro
     slam.graph.add_gyro = lambda i, j, dyaw, var, kernel: (  # type: ignore[method-assign]
@@ -51,3 +53,9 @@ def test_a_disagreeing_pair_leaves_the_gyro_its_own_weight():
     assert disagreeing[-1] < 0.1 * agreeing[-1]
     assert disagreeing[-1] == pytest.approx(OWN, rel=0.3)  # with the bias's P dt^2
     assert disagreeing[:-1] == pytest.approx(agreeing[:-1])
+
+
+def test_an_untracked_bias_shares_nothing_with_the_radar():
+    variances, _ = gyro_variances(0.0, track_gyro_bias=False)
+    initial = GyroBiasParams().initial_sigma ** 2 * RATE**-2  # compensate's P dt^2, untracked
+    assert variances[-1] == pytest.approx(OWN + initial, rel=0.1)
