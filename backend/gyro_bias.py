@@ -106,9 +106,10 @@ class GyroBiasTracker:
 
         The tracked bias's error is shared by the links it spans: it decorrelates over
         tau = P / q (P its variance, q the walk's; the tracker's time constant at steady state),
-        so a chain's yaw error grows by 2 P tau per second, not by P dt^2 per link. Counted per
-        link, the Navtech's 4 Hz graph held its heading 7x too tightly over 100 s: the 0.1 mrad/s
-        the bias lagged became half a degree of heading the GNSS fixes could not pull back.
+        so a chain's yaw variance grows by 2 P tau per second, not by P dt^2 per link (16x more
+        over 100 s at 4 Hz: tests/backend/test_gyro_bias.py). Counted per link, the Navtech's
+        graph held its heading too tightly: the 0.1 mrad/s the bias lagged became half a degree
+        of heading that the GNSS fixes could not pull back for minutes.
         """
         tau = self.variance / self.p.walk_sigma**2
         return max(0.0, 2.0 * tau - dt) * self.variance * dt
