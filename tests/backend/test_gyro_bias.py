@@ -101,7 +101,8 @@ def chain_errors(runs=40, rate=4.0, settle=200.0, window=100.0, seed=0):
             t0 = k * dt
             bias += rng.normal(0.0, walk * np.sqrt(dt))
             gyro = bias * dt + rng.normal(0.0, np.sqrt(gyro_var))
-            tracker.observe(t0, t0 + dt, (gyro, gyro_var), (rng.normal(0, 3e-4), radar_var))
+            radar = rng.normal(0.0, np.sqrt(radar_var))
+            tracker.observe(t0, t0 + dt, (gyro, gyro_var), (radar, radar_var))
             if t0 >= settle:  # the chain: compensated with the bias as tracked so far
                 value, var = tracker.compensate(t0, t0 + dt, gyro, gyro_var)
                 error += value
