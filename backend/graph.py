@@ -124,6 +124,14 @@ def _antenna_error(measured: np.ndarray, lever_arm: np.ndarray, factor, values, 
     return position - measured
 
 
+def along_arc(motion: Pose, fraction: float) -> np.ndarray:
+    """The pose `fraction` of the way along `motion` taken as one constant twist (a circular arc);
+    negative fractions go back from its start, fractions above 1 past its end."""
+    twist = gtsam.Pose2.Logmap(gtsam.Pose2(*motion))
+    pose = gtsam.Pose2.Expmap(fraction * twist)
+    return np.array([pose.x(), pose.y(), pose.theta()])
+
+
 def chord_length(arc_length: float, dyaw: float) -> float:
     """Straight-line distance between the ends of a circular arc turning by `dyaw`."""
     half = 0.5 * dyaw

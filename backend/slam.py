@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from backend.association import AssociationParams, DataAssociator, LandmarkMap
-from backend.graph import Kernel, Mode, PoseGraph, chord_length
+from backend.graph import Kernel, Mode, PoseGraph, along_arc, chord_length
 from backend.gyro_bias import BiasCheck, GyroBiasParams, GyroBiasTracker
 from backend.preintegration import (
     SampleGapError,
@@ -62,7 +62,7 @@ BATCH_POSE_VARIANCES = (0.25, 0.25, 0.01)  # pose uncertainty assumed for associ
 MAX_HELD_KEYFRAMES = 300  # keyframes waiting for a GNSS anchor before giving up on GNSS
 MIN_ANCHOR_FIXES = 5
 RANSAC_TRIALS = 100
-SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the heading
+SHIFT_ERROR = 0.1  # relative error of moving a fix to its keyframe's time along the arc
 RESEED_INFLATION = 4.0
 GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
 GYRO_AGREEMENT_GATE = 3.84  # chi-square, 1 dof, p = 0.95: a pair's radar and gyro yaw agree
@@ -314,7 +314,7 @@ class RadarSlam:
             step_cov = self._add_motion_factors(prev, kf)
         self.associator.record_motion(kf.index, guess, None if reseeded else step_cov)
         pose_cov = self._predicted_covariance(kf)
-        self._add_gnss_factors(kf, guess, pose_cov)
+        self._add_gnss_factors(prev, kf, guess, pose_cov)
         if self.p.use_landmarks and kf.trees is not None and len(kf.trees):
             self._add_trees(kf, guess, pose_cov)
         closed = self._add_loops(kf, guess, pose_cov)
@@ -560,17 +560,15 @@ class RadarSlam:
             elif self.p.use_gnss:
                 self.counters.gnss_late += 1
 
-    def _add_gnss_factors(self, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray) -> None:
-        """Each fix, moved to the keyframe's time along the heading, unless it fails the gate."""
-        speed = self._speed(kf)
+    def _add_gnss_factors(
+        self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray
+    ) -> None:
+        """Each fix, on the antenna where it was at the fix's time, unless it fails the gate."""
         for fix in kf.fixes:
-            shift = speed * (kf.t - fix.t)
-            heading = float(guess[2])
-            east_north = np.array(
-                [fix.east + shift * math.cos(heading), fix.north + shift * math.sin(heading)]
-            )
+            arm, shift = self._antenna_at(prev, kf, fix.t)
+            east_north = np.array([fix.east, fix.north])
             shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
-            consistent = self._gnss_consistent(east_north, guess, pose_cov + _pad(shift_cov))
+            consistent = self._gnss_consistent(east_north, arm, guess, pose_cov + _pad(shift_cov))
             if not consistent and self._gnss_rejected_in_a_row < GNSS_RELOCK:
                 self._gnss_rejected_in_a_row += 1
                 self.counters.gnss_rejected += 1
@@ -578,20 +576,37 @@ class RadarSlam:
             # A long run of rejections means the prediction, not the receiver, is off.
             self._gnss_rejected_in_a_row = 0
             self.graph.add_gnss(
-                kf.index, tuple(east_north), fix.covariance + shift_cov, self.p.gnss_lever_arm,
+                kf.index, (fix.east, fix.north), fix.covariance + shift_cov, (arm[0], arm[1]),
                 self.p.gnss_kernel,
             )  # fmt: skip
             self.counters.gnss_used += 1
 
-    def _gnss_consistent(self, east_north: np.ndarray, guess: np.ndarray, cov: np.ndarray) -> bool:
-        """Mahalanobis gate on the fix against the predicted antenna position.
+    def _antenna_at(
+        self, prev: Keyframe | None, kf: Keyframe, t: float
+    ) -> tuple[np.ndarray, float]:
+        """The antenna's position at time t in the body frame of keyframe kf, and how far the
+        vehicle is from kf then (m).
+
+        The motion into kf is taken as one arc, back to t or on past kf: moved along the heading
+        instead, a fix half a second off in a city turn lands 0.2 m outside it, always the same
+        side.
+        """
+        if prev is None or kf.t <= prev.t:
+            offset = np.array([self._speed(kf) * (t - kf.t), 0.0, 0.0])
+        else:
+            offset = along_arc(tuple(kf.motion), (t - kf.t) / (kf.t - prev.t))
+        return compose(offset, (*self.p.gnss_lever_arm, 0.0))[:2], math.hypot(*offset[:2])
+
+    def _gnss_consistent(
+        self, east_north: np.ndarray, arm: np.ndarray, guess: np.ndarray, cov: np.ndarray
+    ) -> bool:
+        """Mahalanobis gate on the fix against the predicted antenna position (at `arm` in the
+        body frame of the pose `guess`).
 
         The gate uses the receiver's usual covariance, not the fix's own: a multipath jump comes
         with an inflated covariance that would let it through.
         """
-        c, s = math.cos(guess[2]), math.sin(guess[2])
-        lx, ly = self.p.gnss_lever_arm
-        predicted = guess[:2] + np.array([c * lx - s * ly, s * lx + c * ly])
+        predicted = compose(guess, (*arm, 0.0))[:2]
         innovation = east_north - predicted
         spread = cov[:2, :2] + self._nominal_gnss_cov()
         return float(innovation @ np.linalg.solve(spread, innovation)) <= GNSS_GATE

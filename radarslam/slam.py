@@ -272,7 +272,14 @@ class PairSmoother:
     """The paper's post-processing of the radar pairs (median filters, outlier rejection,
     dy = dx tan(phi / 2)), online: each scan reaches the graph ONLINE_LAG scans late, with its
     filtered pair. A pair the front-end flagged keeps an inflated covariance; a pair across a
-    radar gap is not filtered (its neighbours say nothing about it)."""
+    radar gap is not filtered (its neighbours say nothing about it).
+
+    A pair the filter moved is as uncertain as the move: its variance grows by the move's square.
+    At a K2Pi street corner the vehicle slows, and the median took a true 3.3 m step for an
+    outlier and made it 5.6 m at a 5 mm sigma; a fill from straight neighbours across a corner
+    missed half a radian at 0.08 rad. Without a gyro, a graph that believed them turned away
+    from the GNSS and gated out its fixes (10-minute city drive, radar + GNSS: 20 m ATE).
+    """
 
     def __init__(self, enabled: bool):
         self.enabled = enabled
@@ -300,6 +307,8 @@ class PairSmoother:
             rel = scan.radar
             assert rel is not None
             cov = rel.covariance if rel.valid else FILLED_PAIR_INFLATION * rel.covariance
+            move = np.array([dx - rel.dx, dy - rel.dy, math.remainder(dyaw - rel.dyaw, math.tau)])
+            cov = cov + np.diag(move**2)
             scan.radar = replace(
                 rel, dx=dx, dy=dy, dyaw=dyaw, covariance=cov, valid=True, filled=not rel.valid
             )
