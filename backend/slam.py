@@ -563,10 +563,9 @@ class RadarSlam:
     def _add_gnss_factors(
         self, prev: Keyframe | None, kf: Keyframe, guess: np.ndarray, pose_cov: np.ndarray
     ) -> None:
-        """Each fix, on the antenna where it was at the fix's time, unless it fails the gate."""
+        """Each fix, moved to the keyframe's time along its arc, unless it fails the gate."""
         for fix in kf.fixes:
-            arm, shift = self._antenna_at(prev, kf, fix.t)
-            east_north = np.array([fix.east, fix.north])
+            east_north, arm, shift = self._fix_at_keyframe(prev, kf, fix, float(guess[2]))
             shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
             consistent = self._gnss_consistent(east_north, arm, guess, pose_cov + _pad(shift_cov))
             if not consistent and self._gnss_rejected_in_a_row < GNSS_RELOCK:
@@ -576,26 +575,33 @@ class RadarSlam:
             # A long run of rejections means the prediction, not the receiver, is off.
             self._gnss_rejected_in_a_row = 0
             self.graph.add_gnss(
-                kf.index, (fix.east, fix.north), fix.covariance + shift_cov, (arm[0], arm[1]),
+                kf.index, tuple(east_north), fix.covariance + shift_cov, (arm[0], arm[1]),
                 self.p.gnss_kernel,
             )  # fmt: skip
             self.counters.gnss_used += 1
 
-    def _antenna_at(
-        self, prev: Keyframe | None, kf: Keyframe, t: float
-    ) -> tuple[np.ndarray, float]:
-        """The antenna's position at time t in the body frame of keyframe kf, and how far the
-        vehicle is from kf then (m).
+    def _fix_at_keyframe(
+        self, prev: Keyframe | None, kf: Keyframe, fix: GnssPosition, heading: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """A fix moved to kf's time: the position, the lever arm it is of kf's pose (the antenna's,
+        turned as the vehicle turned since the fix), and how far it moved (m).
 
-        The motion into kf is taken as one arc, back to t or on past kf: moved along the heading
-        instead, a fix half a second off in a city turn lands 0.2 m outside it, always the same
-        side.
+        The vehicle's motion into kf is taken as one arc, back to the fix or on past kf. Moved
+        along the heading instead, a fix half a second off in a city turn landed 0.2 m outside
+        it, always the same side. The move is turned by the predicted `heading` (its error, a
+        few mrad, moves the fix by millimetres), so that a zero lever arm keeps the built-in
+        factor.
         """
         if prev is None or kf.t <= prev.t:
-            offset = np.array([self._speed(kf) * (t - kf.t), 0.0, 0.0])
+            offset = np.array([self._speed(kf) * (fix.t - kf.t), 0.0, 0.0])
         else:
-            offset = along_arc(tuple(kf.motion), (t - kf.t) / (kf.t - prev.t))
-        return compose(offset, (*self.p.gnss_lever_arm, 0.0))[:2], math.hypot(*offset[:2])
+            offset = along_arc(tuple(kf.motion), (fix.t - kf.t) / (kf.t - prev.t))
+        c, s = math.cos(heading), math.sin(heading)
+        moved = np.array([fix.east, fix.north]) - np.array(
+            [c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]]
+        )
+        arm = compose((0.0, 0.0, offset[2]), (*self.p.gnss_lever_arm, 0.0))[:2]
+        return moved, arm, math.hypot(*offset[:2])
 
     def _gnss_consistent(
         self, east_north: np.ndarray, arm: np.ndarray, guess: np.ndarray, cov: np.ndarray
