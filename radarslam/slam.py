@@ -52,6 +52,7 @@ from sim.geodesy import Datum, geodetic_to_enu
 from viz.rerun_log import NullSink, Sink
 
 FILLED_PAIR_INFLATION = 10.0  # covariance of a pair the post-processing filled in
+MOVE_SIGMAS = 3.0  # a post-processing move beyond this many sigmas enters the covariance
 MAX_PAIR_PERIODS = 2.5  # a radar pair longer than this many scan periods spans a blackout
 SCAN_INTERVALS_KEPT = 9  # scan intervals whose median is the scan period (robust to one odd gap)
 # m around the latest estimate where loop candidates may lie: the scans the post-processing
@@ -274,11 +275,12 @@ class PairSmoother:
     filtered pair. A pair the front-end flagged keeps an inflated covariance; a pair across a
     radar gap is not filtered (its neighbours say nothing about it).
 
-    A pair the filter moved is as uncertain as the move: its variance grows by the move's square.
-    At a K2Pi street corner the vehicle slows, and the median took a true 3.3 m step for an
-    outlier and made it 5.6 m at a 5 mm sigma; a fill from straight neighbours across a corner
-    missed half a radian at 0.08 rad. Without a gyro, a graph that believed them turned away
-    from the GNSS and gated out its fixes (10-minute city drive, radar + GNSS: 20 m ATE).
+    A pair the filter moved beyond its own spread is as uncertain as the move: its variance grows
+    by the move's square. At a K2Pi street corner the vehicle slows, and the median took a true
+    3.3 m step for an outlier and made it 5.6 m at a 5 mm sigma; a fill from straight neighbours
+    across a corner missed half a radian at 0.08 rad. Without a gyro, a graph that believed them
+    turned away from the GNSS and gated out its fixes (10-minute city drive, radar + GNSS: 21.9 m
+    ATE, now 1.3 m).
     """
 
     def __init__(self, enabled: bool):
@@ -307,13 +309,21 @@ class PairSmoother:
             rel = scan.radar
             assert rel is not None
             cov = rel.covariance if rel.valid else FILLED_PAIR_INFLATION * rel.covariance
-            move = np.array([dx - rel.dx, dy - rel.dy, math.remainder(dyaw - rel.dyaw, math.tau)])
-            cov = cov + np.diag(move**2)
+            cov = cov + np.diag(_unexplained(rel, (dx, dy, dyaw), cov) ** 2)
             scan.radar = replace(
                 rel, dx=dx, dy=dy, dyaw=dyaw, covariance=cov, valid=True, filled=not rel.valid
             )
             out.append(scan)
         return out
+
+
+def _unexplained(raw: RelativePose, filtered: tuple[float, float, float], cov: np.ndarray):
+    """Per component, the filter's move from `raw` where it exceeds MOVE_SIGMAS of `cov`, else 0.
+    Inside the pair's own spread the move is noise; beyond it one of the two is wrong, and a
+    smaller move never changes the covariance (radar only, orchard, every move: 2.16 -> 2.44 m)."""
+    move = np.array([filtered[0] - raw.dx, filtered[1] - raw.dy, filtered[2] - raw.dyaw])
+    move[2] = math.remainder(move[2], math.tau)
+    return np.where(np.abs(move) > MOVE_SIGMAS * np.sqrt(np.diag(cov)), move, 0.0)
 
 
 class SlamRun:

@@ -9,11 +9,14 @@ from radarslam.types import RelativePose
 COV = np.diag([1e-4, 1e-4, 1e-6])
 
 
-def smoothed(dx: list[float], valid: list[bool]) -> list[RelativePose]:
+def smoothed(
+    dx: list[float], valid: list[bool], dy: list[float] | None = None
+) -> list[RelativePose]:
     smoother = PairSmoother(enabled=True)
     out: list[HeldScan] = []
-    for k, (d, ok) in enumerate(zip(dx, valid, strict=True)):
-        pair = RelativePose(float(k), float(k + 1), d, 0.0, 0.0, COV, 20.0 if ok else 1.0, ok)
+    dy = dy or [0.0] * len(dx)
+    for k, (d, side, ok) in enumerate(zip(dx, dy, valid, strict=True)):
+        pair = RelativePose(float(k), float(k + 1), d, side, 0.0, COV, 20.0 if ok else 1.0, ok)
         out += smoother.push(HeldScan(float(k + 1), pair, None))
     out += smoother.flush()
     return [held.radar for held in out if held.radar is not None]
@@ -34,3 +37,12 @@ def test_a_filled_pair_is_as_uncertain_as_its_gap_to_the_flagged_measurement():
     filled = pairs[4]
     assert filled.filled and filled.dx == pytest.approx(5.0)
     assert filled.covariance[0, 0] == pytest.approx(FILLED_PAIR_INFLATION * COV[0, 0] + 1.0)
+
+
+@pytest.mark.parametrize(("side", "inflated"), [(0.02, False), (0.1, True)])
+def test_only_a_move_beyond_three_sigma_enters_the_covariance(side, inflated):
+    # Driving straight, dy = dx tan(phi / 2) = 0 replaces a sideways step short of slip (0.15 m).
+    pairs = smoothed([5.0] * 10, [True] * 10, [0.0] * 4 + [side] + [0.0] * 5)
+    assert pairs[4].dy == pytest.approx(0.0)
+    expected = COV[1, 1] + (side**2 if inflated else 0.0)  # sigma 1 cm
+    assert pairs[4].covariance[1, 1] == pytest.approx(expected)
