@@ -64,6 +64,7 @@ from sim.sensors import GnssParams  # noqa: E402
 RADAR, GYRO, ODOMETER = Sensor.RADAR, Sensor.GYRO, Sensor.ODOMETER
 COMBINATIONS = {
     "radar only": [RADAR],
+    "radar + GNSS": [RADAR, Sensor.GNSS],  # no wheels, no gyro: a boat, or both failed
     "radar+gyro+odometer": [RADAR, GYRO, ODOMETER],
     "+ landmarks": [RADAR, GYRO, ODOMETER, Sensor.LANDMARKS],
     "+ GNSS (no landmarks)": [RADAR, GYRO, ODOMETER, Sensor.GNSS],
