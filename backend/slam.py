@@ -352,8 +352,9 @@ class RadarSlam:
         radar = kf.radar
         if radar is not None and radar.valid and self.p.use_radar:
             return np.array([radar.dx, radar.dy, radar.dyaw])
-        dyaw = self._yaw_increment(prev, kf) if self.p.use_gyro else None
-        distance = self._distance(prev, kf) if self.p.use_odometer else None
+        # The motion factors count the gaps, from the same intervals.
+        dyaw = self._yaw_increment(prev, kf, count_gap=False) if self.p.use_gyro else None
+        distance = self._distance(prev, kf, count_gap=False) if self.p.use_odometer else None
         if dyaw is None and distance is None:
             return prev.motion.copy()
         turn = dyaw[0] if dyaw is not None else float(prev.motion[2])
