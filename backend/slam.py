@@ -67,7 +67,7 @@ RESEED_INFLATION = 4.0
 GNSS_GATE = 13.8  # chi-square, 2 dof, p = 0.999
 GYRO_AGREEMENT_GATE = 3.84  # chi-square, 1 dof, p = 0.95: a pair's radar and gyro yaw agree
 MAX_FIX_AGE = 1.5  # s: older fixes are not attached to a keyframe
-GNSS_RELOCK = 20  # consecutive rejected fixes after which they are taken again (robustly)
+GNSS_RELOCK_S = 20.0  # s of fixes failing the gate after which they are taken (robustly)
 NOMINAL_GNSS_FIXES = 30  # recent fixes that tell the receiver's usual covariance
 TRUSTED_COV_RATIO = 4.0  # the anchor uses fixes with at most this much inflated covariance
 ANCHOR_RESIDUAL_SIGMA = 1.0  # m: dead reckoning error allowed in the anchor fit's gate
@@ -175,7 +175,7 @@ class RadarSlam:
         self._local: dict[int, np.ndarray] = {}  # dead-reckoned poses while unanchored
         self._fixes: deque[GnssPosition] = deque()
         self._gnss_covs: deque[np.ndarray] = deque(maxlen=NOMINAL_GNSS_FIXES)
-        self._gnss_rejected_in_a_row = 0
+        self._rejecting_since: float | None = None  # the first fix of a run the gate failed
         self._raw_pairs: dict[tuple[float, float], RelativePose] = {}  # as the front-end made them
         self._last: Keyframe | None = None
         self._recent: deque[Keyframe] = deque(maxlen=params.association.confirm_window + 1)
@@ -569,17 +569,24 @@ class RadarSlam:
             east_north, arm, shift = self._fix_at_keyframe(prev, kf, fix, float(guess[2]))
             shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
             consistent = self._gnss_consistent(east_north, arm, guess, pose_cov + _pad(shift_cov))
-            if not consistent and self._gnss_rejected_in_a_row < GNSS_RELOCK:
-                self._gnss_rejected_in_a_row += 1
+            if not (consistent or self._relocking(fix.t)):
                 self.counters.gnss_rejected += 1
                 continue
-            # A long run of rejections means the prediction, not the receiver, is off.
-            self._gnss_rejected_in_a_row = 0
+            if consistent:
+                self._rejecting_since = None
             self.graph.add_gnss(
                 kf.index, tuple(east_north), fix.covariance + shift_cov, (arm[0], arm[1]),
                 self.p.gnss_kernel,
             )  # fmt: skip
             self.counters.gnss_used += 1
+
+    def _relocking(self, t: float) -> bool:
+        """Whether the fixes have failed the gate for GNSS_RELOCK_S by time t: the prediction,
+        not the receiver, is off then, and every fix is taken (robustly) until one passes.
+        Taking one fix in twenty, as before, let a radar-only heading error outrun them."""
+        if self._rejecting_since is None:
+            self._rejecting_since = t
+        return t - self._rejecting_since >= GNSS_RELOCK_S
 
     def _fix_at_keyframe(
         self, prev: Keyframe | None, kf: Keyframe, fix: GnssPosition, heading: float
