@@ -583,7 +583,7 @@ class RadarSlam:
     def _relocking(self, t: float) -> bool:
         """Whether the fixes have failed the gate for GNSS_RELOCK_S by time t: the prediction,
         not the receiver, is off then, and every fix is taken (robustly) until one passes.
-        Taking one fix in twenty, as before, let a radar-only heading error outrun them."""
+        Taking one fix in 21, as before, let a radar-only heading error outrun them."""
         if self._rejecting_since is None:
             self._rejecting_since = t
         return t - self._rejecting_since >= GNSS_RELOCK_S
@@ -595,7 +595,7 @@ class RadarSlam:
         turned as the vehicle turned since the fix), and how far it moved (m).
 
         The vehicle's motion into kf is taken as one arc, back to the fix or on past kf. Moved
-        along the heading instead, a fix half a second off in a city turn landed 0.2 m outside
+        along the heading instead, a fix half a second off in a city turn landed 0.25 m outside
         it, always the same side. The move is turned by the predicted `heading` (its error, a
         few mrad, moves the fix by millimetres), so that a zero lever arm keeps the built-in
         factor.

@@ -317,10 +317,12 @@ class PairSmoother:
         return out
 
 
-def _unexplained(raw: RelativePose, filtered: tuple[float, float, float], cov: np.ndarray):
+def _unexplained(
+    raw: RelativePose, filtered: tuple[float, float, float], cov: np.ndarray
+) -> np.ndarray:
     """Per component, the filter's move from `raw` where it exceeds MOVE_SIGMAS of `cov`, else 0.
-    Inside the pair's own spread the move is noise; beyond it one of the two is wrong, and a
-    smaller move never changes the covariance (radar only, orchard, every move: 2.16 -> 2.44 m)."""
+    Beyond the pair's own spread one of the two values is wrong; inside it the move is noise and
+    the covariance stays (inflated by every move, radar only in the orchard went 2.16 -> 2.44 m)."""
     move = np.array([filtered[0] - raw.dx, filtered[1] - raw.dy, filtered[2] - raw.dyaw])
     move[2] = math.remainder(move[2], math.tau)
     return np.where(np.abs(move) > MOVE_SIGMAS * np.sqrt(np.diag(cov)), move, 0.0)
