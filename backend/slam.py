@@ -604,10 +604,7 @@ class RadarSlam:
             offset = np.array([self._speed(kf) * (fix.t - kf.t), 0.0, 0.0])
         else:
             offset = along_arc(tuple(kf.motion), (fix.t - kf.t) / (kf.t - prev.t))
-        c, s = math.cos(heading), math.sin(heading)
-        moved = np.array([fix.east, fix.north]) - np.array(
-            [c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]]
-        )
+        moved = np.array([fix.east, fix.north]) - compose((0.0, 0.0, heading), offset)[:2]
         arm = compose((0.0, 0.0, offset[2]), (*self.p.gnss_lever_arm, 0.0))[:2]
         return moved, arm, math.hypot(*offset[:2])
 
