@@ -569,21 +569,22 @@ class RadarSlam:
             east_north, arm, shift = self._fix_at_keyframe(prev, kf, fix, float(guess[2]))
             shift_cov = np.eye(2) * (SHIFT_ERROR * shift) ** 2
             consistent = self._gnss_consistent(east_north, arm, guess, pose_cov + _pad(shift_cov))
-            if not (consistent or self._relocking(fix.t)):
-                self.counters.gnss_rejected += 1
-                continue
             if consistent:
                 self._rejecting_since = None
+            elif not self._relocked(fix.t):
+                self.counters.gnss_rejected += 1
+                continue
             self.graph.add_gnss(
                 kf.index, tuple(east_north), fix.covariance + shift_cov, (arm[0], arm[1]),
                 self.p.gnss_kernel,
             )  # fmt: skip
             self.counters.gnss_used += 1
 
-    def _relocking(self, t: float) -> bool:
-        """Whether the fixes have failed the gate for GNSS_RELOCK_S by time t: the prediction,
-        not the receiver, is off then, and every fix is taken (robustly) until one passes.
-        Taking one fix in 21, as before, let a radar-only heading error outrun them."""
+    def _relocked(self, t: float) -> bool:
+        """A fix at time t failed the gate: it starts a run of failures, or tells whether the run
+        has lasted GNSS_RELOCK_S. Then the prediction, not the receiver, is off, and every fix is
+        taken (robustly) until one passes. Taking one fix in 21, as before, let a radar-only
+        heading error outrun them."""
         if self._rejecting_since is None:
             self._rejecting_since = t
         return t - self._rejecting_since >= GNSS_RELOCK_S
